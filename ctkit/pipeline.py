@@ -43,7 +43,6 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import hashlib
-import inspect
 import json
 import math
 import os
@@ -64,7 +63,6 @@ import SimpleITK as sitk
 from ._atomic import atomic_path, check_not_input
 from ._version import __version__
 from .errors import CTKitError, InputError, ParameterError
-from .fe import von_mises
 
 __all__ = [
     "STAGES",
@@ -189,6 +187,8 @@ PARAMS: dict[str, dict[str, Param]] = {
         "axis": Param("z", "choice", "loading axis", choices=("x", "y", "z")),
         "band_mm": Param(1.0, "float", "thickness of the node layers held at the bottom and moved at the top, mm",
                          lo=0, lo_open=True),
+        "supports": Param("frictionless", "choice", "plates act along the axis only (frictionless) or hold "
+                          "their nodes in every direction (fixed: bonded potting)", choices=("frictionless", "fixed")),
         "threads": Param(None, "int", "solver threads (default: ccx's choice)", lo=1),
         "timeout": Param(600.0, "float", "seconds before the solver is stopped", lo=0, lo_open=True),
     },
@@ -555,6 +555,10 @@ def _save_output(obj, folder: Path, name: str) -> dict:
         path = folder / f"{name}.vtp"
         obj.save(str(path))
         return {"type": "polydata", "file": path.name}
+    if isinstance(obj, np.ndarray):
+        path = folder / f"{name}.npy"
+        np.save(path, obj, allow_pickle=False)
+        return {"type": "array", "file": path.name}
     path = folder / f"{name}.json"
     path.write_text(json.dumps(_jsonable(obj)), encoding="utf-8")
     return {"type": "json", "file": path.name}
@@ -573,6 +577,8 @@ def _load_output(folder: Path, entry: dict):
         return img
     if entry["type"] in ("ugrid", "polydata"):
         return pv.read(str(path))
+    if entry["type"] == "array":
+        return np.load(path, allow_pickle=False)
     return json.loads(path.read_text(encoding="utf-8"))
 
 
@@ -694,10 +700,20 @@ def _step_segment(ctx, state, p, progress):
                                     propagation_weight=p["propagation_weight"], n_iter=p["n_iter"],
                                     close_mm=p["close_mm"] or None, fill=None if p["fill"] == "none" else p["fill"])
 
+        # the evolution on the axial slice through the first seed (the paper's Figure 3), for the report
+        k = int(np.clip(round(volume.TransformPhysicalPointToContinuousIndex(seeds[0].center_mm)[2]), 0,
+                        volume.GetSize()[2] - 1))
+        frames: dict[int, np.ndarray] = {}
+
         def cb(i, lab):
+            frames[int(i)] = sitk.GetArrayFromImage(lab[:, :, k]).astype(np.uint8)
             progress(min(0.99, i / max(1, p["n_iter"])), f"snake iteration {i}")
 
         labels = segment.segment_bone(volume, seeds, recipe=recipe, iter_callback=cb, every=50)
+        its = sorted(frames)
+        info = _label_info(labels)
+        info["snake_evolution"] = {"z_index": k, "iterations": its}
+        return {"labels": labels, "snake_evolution": np.stack([frames[i] for i in its])}, info
     return {"labels": labels}, _label_info(labels)
 
 
@@ -801,71 +817,34 @@ def _step_fe(ctx, state, p, progress):
 
     if not shutil.which(os.environ.get("CTKIT_CCX", "ccx")):
         return {}, {"status": "skipped", "reason": "CalculiX (ccx) is not installed: sudo apt-get install calculix-ccx"}
-    mesh = state["mesh"]
-    if hasattr(fe, "compression_test"):
-        return _fe_adapter(fe.compression_test, mesh, p, ctx)
-    return _compression_test(mesh, p, ctx)
+    res = fe.compression_test(state["mesh"], **_fe_kwargs(state["mesh"], p), workdir=ctx.workdir("fe"))
+    vm = np.asarray(res.mesh.point_data["von_mises"], float)
+    ok = vm[np.isfinite(vm)]
+    info = {"status": "completed", "solver": "ccx", "seconds": res.run.seconds, "axis": res.axis,
+            "supports": p["supports"], "strain": p["strain"], "slab_mm": p["band_mm"],
+            "displacement_mm": res.displacement_mm, "reaction_force_N": res.reaction_force_N,
+            "stiffness_N_per_mm": res.stiffness_N_per_mm, "n_fixed_nodes": res.n_fixed,
+            "n_loaded_nodes": res.n_loaded,
+            "von_mises_MPa": {"median": float(np.median(ok)), "p95": float(np.percentile(ok, 95)),
+                              "max": float(ok.max())}}
+    return {"fe_mesh": res.mesh}, _jsonable(info)
 
 
-def _fe_adapter(func, mesh, p, ctx):
-    """Call ``ctkit.fe.compression_test`` with the parameters it accepts; summarise its result."""
-    sig = inspect.signature(func).parameters
-    kw = {k: v for k, v in {"strain": p["strain"], "axis": p["axis"], "band_mm": p["band_mm"],
-                            "threads": p["threads"], "timeout": p["timeout"]}.items() if k in sig and v is not None}
-    if "workdir" in sig:
-        kw["workdir"] = ctx.workdir("fe")
-    res = func(mesh, **kw)
-    if hasattr(res, "to_dict"):
-        info = dict(res.to_dict())
-    else:
-        info = {k: v for k, v in vars(res).items() if isinstance(v, (int, float, str, bool, dict, list))}
-    info.setdefault("status", "completed")
-    outputs = {}
-    for name in ("mesh", "result_mesh", "fe_mesh"):
-        m = getattr(res, name, None)
-        if m is not None:
-            outputs["fe_mesh"] = m
-            break
-    return outputs, _jsonable(info)
+def _fe_kwargs(mesh, p) -> dict:
+    """The fe stage's parameters as :func:`ctkit.fe.compression_test` arguments.
 
-
-def _compression_test(mesh, p, ctx):
-    """Uniaxial compression: bottom layer held, top layer moved by ``strain`` x height along ``axis``."""
-    from . import fe
-    from .export import write_mesh
-
+    ``fe.strain`` is the shortening as a fraction of the model's length along
+    ``fe.axis`` (the displacement prescribed on the top slab), ``fe.band_mm``
+    the thickness of the held and moved node slabs.
+    """
     axis = "xyz".index(p["axis"])
-    pts = np.asarray(mesh.points, float)
-    c = pts[:, axis]
-    lo, hi = float(c.min()), float(c.max())
-    height = hi - lo
-    band = min(p["band_mm"], 0.25 * height)
-    bottom = np.nonzero(c <= lo + band)[0]
-    top = np.nonzero(c >= hi - band)[0]
-    d = p["strain"] * height
-    step = fe.static_step(fixed=["BOTTOM"], displacements={"TOP": (axis + 1, -d)})
-    wd = ctx.workdir("fe")
-    inp = write_mesh(mesh, wd / "compression.inp", node_sets={"BOTTOM": bottom, "TOP": top}, steps=step,
-                     heading="ctkit pipeline: uniaxial compression test")
-    run = fe.run_calculix(inp, workdir=wd / "ccx", threads=p["threads"], timeout=p["timeout"])
-    force = None
-    for b in fe.read_dat(run.dat):
-        if b.set.upper() == "TOP" and b.quantity.startswith("total force"):
-            force = float(b.values[0][axis])
-    result = fe.attach_results(mesh, run)
-    info = {"status": "completed", "solver": "ccx", "seconds": run.seconds, "axis": p["axis"],
-            "height_mm": height, "displacement_mm": d, "n_bottom_nodes": int(len(bottom)),
-            "n_top_nodes": int(len(top))}
-    if force is not None:
-        info["reaction_force_N"] = abs(force)
-        info["stiffness_N_per_mm"] = abs(force) / d
-    if "stress" in result.point_data:
-        vm = von_mises(result.point_data["stress"])
-        result.point_data["von_mises"] = vm
-        ok = vm[np.isfinite(vm)]
-        info["von_mises_MPa"] = {"median": float(np.median(ok)), "p95": float(np.percentile(ok, 95)),
-                                 "max": float(ok.max())}
-    return {"fe_mesh": result}, info
+    c = np.asarray(mesh.points, float)[:, axis]
+    height = float(c.max() - c.min())
+    kw = {"axis": p["axis"], "displacement_mm": p["strain"] * height, "slab_mm": min(p["band_mm"], 0.25 * height),
+          "supports": p["supports"], "timeout": p["timeout"]}
+    if p["threads"] is not None:
+        kw["threads"] = p["threads"]
+    return kw
 
 
 #: The cached steps: (stage, step, parameter names of the stage used, function).
@@ -1254,7 +1233,16 @@ class Pipeline:
             p = target("report_data.npz")
             with atomic_path(p) as tmp:
                 with open(tmp, "wb") as fh:
-                    np.savez_compressed(fh, **_report_arrays(outs["volume"], outs.get("labels")))
+                    arrays = _report_arrays(outs["volume"], outs.get("labels"))
+                    if "snake_evolution" in outs:
+                        seg_info = self.results["segment"].info["snake_evolution"]
+                        k = seg_info["z_index"]
+                        arrays["snake_frames"] = outs["snake_evolution"]
+                        arrays["snake_iterations"] = np.asarray(seg_info["iterations"], np.int64)
+                        arrays["snake_ct"] = sitk.GetArrayFromImage(outs["volume"][:, :, k]).astype(np.int16)
+                        sp = outs["volume"].GetSpacing()
+                        arrays["snake_aspect"] = np.float64(sp[1] / sp[0])
+                    np.savez_compressed(fh, **arrays)
             written["report_data.npz"] = p
         text("provenance.json", json.dumps(self.provenance(), indent=2))
         if report:

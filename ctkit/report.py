@@ -97,6 +97,22 @@ def _fig_slices(a: dict) -> str:
     return _png(fig)
 
 
+def _fig_snake(a: dict) -> str:
+    """The snake on one axial slice at up to six recorded iterations (the paper's Figure 3)."""
+    frames, its = a["snake_frames"], a["snake_iterations"]
+    pick = np.unique(np.linspace(0, len(its) - 1, min(6, len(its))).round().astype(int))
+    fig, axes = _figure(2.4 * len(pick), 2.8, len(pick))
+    for ax, i in zip(axes, pick):
+        ax.imshow(a["snake_ct"], cmap="gray", vmin=-500, vmax=1300, aspect=float(a["snake_aspect"]),
+                  interpolation="nearest")
+        if frames[i].any():
+            ax.contour(frames[i] > 0, [0.5], colors="red", linewidths=0.8)
+        ax.set_title(f"t = {int(its[i])}" + (" (end)" if i == len(its) - 1 else ""))
+        ax.set_axis_off()
+    fig.tight_layout()
+    return _png(fig)
+
+
 def _fig_hu(a: dict) -> str:
     fig, (ax,) = _figure(6, 2.8)
     edges, counts = a["hu_edges"], a["hu_counts"]
@@ -241,6 +257,9 @@ def build_report(run_dir, *, scene: bool = True) -> str:
     if a is not None:
         parts.append("<h3>Mid-planes with the segmentation</h3>" + _img(_fig_slices(a), "mid-plane slices"))
         parts.append("<h3>HU histogram</h3>" + _img(_fig_hu(a), "HU histogram"))
+        if "snake_frames" in a and len(a["snake_iterations"]):
+            parts.append("<h3>Snake evolution (region competition, iterations t)</h3>"
+                         + _img(_fig_snake(a), "snake evolution"))
 
     # parameters
     parts.append("<h2>Parameters</h2>")

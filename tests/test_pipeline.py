@@ -185,3 +185,51 @@ def test_full_run_writes_outputs_provenance_and_never_the_input(tmp_path):
     pl2.results = pl.results
     with pytest.raises(PE, match="is the input"):
         pl2.save(out, report=False)
+
+
+def test_snake_segmentation_records_its_evolution_for_the_report(sphere, tmp_path):
+    centre = [float(c) for c in sphere.params["center_mm"]]
+    pl = Pipeline(sphere.image, cache_dir=tmp_path / "cache", segment__method="snake",
+                  segment__seeds=[centre + [2.0]], segment__lower=700.0, segment__n_iter=400)
+    pl.run(until="surface")
+    seg = pl.results["segment"]
+    evo = seg.info["snake_evolution"]
+    frames = seg.outputs["snake_evolution"]
+    assert frames.shape[0] == len(evo["iterations"]) >= 2 and evo["iterations"][0] == 0
+    # the snake grows from the seed bubble to the sphere's cross-section
+    area = frames.reshape(len(frames), -1).sum(1)
+    assert area[0] < area[-1] and area[-1] == pytest.approx(np.pi * 6.0**2, rel=0.15)
+    # the frames survive the disk cache
+    again = Pipeline(sphere.image, cache_dir=tmp_path / "cache", segment__method="snake",
+                     segment__seeds=[centre + [2.0]], segment__lower=700.0, segment__n_iter=400)
+    again.run(until="segment")
+    assert again.results["segment"].source == "disk"
+    assert np.array_equal(again.results["segment"].outputs["snake_evolution"], frames)
+    pl.save(tmp_path / "run", report=False)
+    from ctkit.report import build_report
+
+    text = build_report(tmp_path / "run", scene=False)
+    assert "Snake evolution" in text and "t = 0" not in text  # titles are drawn into the PNG, not the HTML
+    assert np.load(tmp_path / "run" / "report_data.npz")["snake_frames"].shape == frames.shape
+
+
+def test_fe_stage_prescribes_the_strain_on_the_slabs(tmp_path):
+    ph = data.vertebra(size=(80, 72, 28), spacing=(1.5, 1.5, 1.5), noise_hu=0.0)
+    pl = Pipeline(ph.image, cache_dir=tmp_path / "cache", mesh__edge_length=4.0, mesh__epsilon=0.4,
+                  fe__strain=0.002, fe__band_mm=1.5)
+    import shutil
+
+    if not shutil.which("ccx"):
+        pytest.skip("CalculiX (ccx) is not installed: sudo apt-get install calculix-ccx")
+    pl.run()
+    fe = pl.results["fe"].info
+    z = np.asarray(pl.results["material"].outputs["mesh"].points)[:, 2]
+    assert fe["status"] == "completed" and fe["axis"] == "z" and fe["supports"] == "frictionless"
+    assert fe["displacement_mm"] == pytest.approx(0.002 * (z.max() - z.min()), rel=1e-9)
+    assert fe["stiffness_N_per_mm"] == pytest.approx(fe["reaction_force_N"] / fe["displacement_mm"], rel=1e-9)
+    assert fe["n_fixed_nodes"] > 0 and fe["n_loaded_nodes"] > 0
+    pl.set_params(fe__supports="fixed")
+    pl.run()
+    assert pl.results["mesh"].source == "memory"
+    # bonded plates also hold the sides: stiffer than frictionless ones
+    assert pl.results["fe"].info["stiffness_N_per_mm"] > fe["stiffness_N_per_mm"]
