@@ -6,7 +6,10 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$here"
 
-debs=(calculix-ccx invesalius-examples chromium)
+# binder/apt.txt (the solver, the sample CT, the EGL/Mesa libraries VTK renders with), plus
+# the Chromium the browser tests drive
+mapfile -t debs < <(sed -e 's/#.*//' -e '/^[[:space:]]*$/d' binder/apt.txt)
+debs+=(chromium)
 missing=()
 for p in "${debs[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

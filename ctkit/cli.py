@@ -182,10 +182,13 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from .report import write_report
+    from .report import export_notebook, write_report
 
     _offscreen_env()
-    path = write_report(args.run_dir, args.output)
+    if str(args.run_dir).endswith(".ipynb"):
+        path = export_notebook(args.run_dir, args.output, execute=not args.no_execute)
+    else:
+        path = write_report(args.run_dir, args.output)
     print(f"wrote {path}")
     return 0
 
@@ -236,9 +239,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="machine-readable summary on stdout")
     run.set_defaults(func=_cmd_run)
 
-    report = sub.add_parser("report", help="(re)write the HTML report of a run folder")
-    report.add_argument("run_dir", help="output folder of ctkit run / demo")
-    report.add_argument("--output", default=None, help="HTML file (default: RUN_DIR/report.html)")
+    report = sub.add_parser("report", help="(re)write the HTML report of a run folder, or export a notebook "
+                            "to one offline HTML file")
+    report.add_argument("run_dir", help="output folder of ctkit run / demo, or a notebook (.ipynb)")
+    report.add_argument("--output", default=None,
+                        help="HTML file (default: RUN_DIR/report.html, or the notebook's name with .html)")
+    report.add_argument("--no-execute", action="store_true",
+                        help="notebooks: convert the stored outputs instead of running the notebook first")
     report.set_defaults(func=_cmd_report)
 
     batch = sub.add_parser("batch", help="the pipeline over a cohort, one Dask task per study")

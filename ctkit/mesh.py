@@ -124,6 +124,32 @@ TET_EDGES = np.array([[0, 1], [1, 2], [2, 0], [0, 3], [1, 3], [2, 3]], dtype=np.
 _EQUILATERAL_VOLUME = 8.0 * math.sqrt(3.0) / 27.0
 
 
+# =========================================================================== validation helpers
+
+
+def _number(value, name: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a number, got {value!r}") from None
+    if isinstance(value, bool) or not math.isfinite(v):
+        raise ParameterError(f"{name} must be a finite number, got {value!r}")
+    return v
+
+
+def _positive(value, name: str, unit: str = "") -> float:
+    v = _number(value, name)
+    if v <= 0:
+        raise ParameterError(f"{name} must be > 0{unit}, got {value!r}")
+    return v
+
+
+def _count(value, name: str, *, lo: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+        raise ParameterError(f"{name} must be an integer >= {lo}, got {value!r}")
+    return int(value)
+
+
 # =========================================================================== settings
 
 
@@ -150,6 +176,16 @@ class MeshSettings:
         Coarsen the output as much as quality allows (fTetWild ``--coarsen``).
     simplify : bool
         Let fTetWild simplify the input surface inside the envelope first.
+    presimplify : float
+        Before fTetWild, remove this fraction of a single part's triangles with
+        :func:`ctkit.surface.decimate` (quadric collapse, kept closed and
+        manifold), held within half the envelope of the input (0: off). Many
+        times faster than fTetWild's own simplification, which then has less
+        to do. The mesh boundary stays within 1.5 x the envelope of the input
+        in the worst case (measured: within 1 x on the vertebra phantom; see
+        ``benchmarks/bench_mesh.py``'s deviation column). Ignored when several
+        parts are meshed together (decimating them one by one would break
+        their shared interfaces).
     """
 
     edge_length_fac: float = 0.05
@@ -158,6 +194,18 @@ class MeshSettings:
     num_opt_iter: int = 80
     coarsen: bool = False
     simplify: bool = True
+    presimplify: float = 0.0
+
+    def __post_init__(self):
+        for name in ("edge_length_fac", "epsilon_fac", "stop_energy"):
+            _positive(getattr(self, name), f"MeshSettings.{name}")
+        if self.edge_length_fac > 1:
+            raise ParameterError(f"MeshSettings.edge_length_fac is a fraction of the diagonal in (0, 1], "
+                                 f"got {self.edge_length_fac!r}")
+        _count(self.num_opt_iter, "MeshSettings.num_opt_iter", lo=0)
+        if not 0.0 <= _number(self.presimplify, "MeshSettings.presimplify") < 1.0:
+            raise ParameterError(f"MeshSettings.presimplify is a fraction of the triangles in [0, 1), "
+                                 f"got {self.presimplify!r}")
 
     def as_dict(self) -> dict:
         """Plain-data form."""
@@ -185,32 +233,6 @@ PRESETS: dict[str, MeshSettings] = {
 
 class MeshingCancelled(CTKitError):
     """The ``progress`` callback of :func:`tetrahedralize` returned ``False``."""
-
-
-# =========================================================================== validation helpers
-
-
-def _number(value, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a number, got {value!r}") from None
-    if isinstance(value, bool) or not math.isfinite(v):
-        raise ParameterError(f"{name} must be a finite number, got {value!r}")
-    return v
-
-
-def _positive(value, name: str, unit: str = "") -> float:
-    v = _number(value, name)
-    if v <= 0:
-        raise ParameterError(f"{name} must be > 0{unit}, got {value!r}")
-    return v
-
-
-def _count(value, name: str, *, lo: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
-        raise ParameterError(f"{name} must be an integer >= {lo}, got {value!r}")
-    return int(value)
 
 
 def _settings(quality) -> tuple[str, MeshSettings]:
@@ -887,9 +909,16 @@ def _ftetwild_kwargs(settings: MeshSettings, diag: float, edge_length: float, ep
 
 def _mesh_once(parts: list[_Part], settings, edge_length, epsilon, num_threads, tracker):
     """One fTetWild run over all ``parts`` (one soup); returns points, tets, part ids, info."""
-    pts = np.concatenate([p.points for p in parts])
-    offs = np.cumsum([0] + [len(p.points) for p in parts])
-    faces = np.concatenate([p.faces + o for p, o in zip(parts, offs[:-1])])
+    pre = None
+    if settings.presimplify > 0 and len(parts) == 1:
+        tracker.emit(0.0, "simplifying the input surface")
+        pre = _presimplify(parts[0], settings.presimplify, 0.5 * epsilon)
+    if pre is not None:
+        pts, faces = pre["points"], pre["faces"]
+    else:
+        pts = np.concatenate([p.points for p in parts])
+        offs = np.cumsum([0] + [len(p.points) for p in parts])
+        faces = np.concatenate([p.faces + o for p, o in zip(parts, offs[:-1])])
     lo, hi = pts.min(0), pts.max(0)
     diag = float(np.linalg.norm(hi - lo))
     multi = len(parts) > 1
@@ -911,7 +940,29 @@ def _mesh_once(parts: list[_Part], settings, edge_length, epsilon, num_threads, 
         label = np.zeros(len(c), np.int64)
     v, c = _compact(v, c)
     info = dict(info, wall_seconds=time.perf_counter() - t0, kwargs=kwargs, diag=diag, n_flipped=flipped)
+    if pre is not None:
+        info["presimplify"] = {k: pre[k] for k in ("n_faces_in", "n_faces_out", "max_error_mm", "seconds")}
     return v, c, label, info
+
+
+def _presimplify(part: _Part, reduction: float, max_error_mm: float) -> dict | None:
+    """``part``'s surface decimated by ``reduction`` within ``max_error_mm``; None when that does not help."""
+    from .surface import decimate
+
+    n_in = len(part.faces)
+    if n_in * (1.0 - reduction) < 1000:  # small inputs: nothing to gain
+        return None
+    t0 = time.perf_counter()
+    try:
+        out = decimate(part.polydata(), target_reduction=float(reduction), max_error_mm=float(max_error_mm))
+    except CTKitError:
+        return None
+    faces = np.asarray(out.faces, dtype=np.int64).reshape(-1, 4)[:, 1:]
+    pts = np.asarray(out.points, dtype=np.float64)
+    if len(faces) >= n_in or _signed_volume(pts, faces) <= 0:
+        return None
+    return dict(points=pts, faces=faces, n_faces_in=int(n_in), n_faces_out=int(len(faces)),
+                max_error_mm=float(max_error_mm), seconds=time.perf_counter() - t0)
 
 
 def _check_sizes(parts, edge_length, epsilon):

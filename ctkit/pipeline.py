@@ -52,6 +52,7 @@ import shutil
 import sys
 import tempfile
 import time
+import weakref
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -958,9 +959,14 @@ class Pipeline:
             if name not in PARAMS[stage]:
                 raise _unknown(f"parameter of stage {stage!r}", name, PARAMS[stage])
             new[stage][name] = _check_value(stage, name, value)
+        old = self._params
         self._params = new
         if "edit__log" in flat:
-            self._load_edit_log()
+            try:
+                self._load_edit_log()
+            except CTKitError:
+                self._params = old  # a log that cannot be read changes nothing
+                raise
         return self
 
     def set_source(self, source) -> "Pipeline":
@@ -1053,8 +1059,10 @@ class Pipeline:
             base = self.cache_dir / "work"
         else:
             if self._tmp_workdir is None:
-                self._tmp_workdir = tempfile.TemporaryDirectory(prefix="ctkit-pipeline-")
-            base = Path(self._tmp_workdir.name)
+                # removed when the pipeline is garbage-collected or the interpreter exits
+                self._tmp_workdir = Path(tempfile.mkdtemp(prefix="ctkit-pipeline-"))
+                weakref.finalize(self, shutil.rmtree, str(self._tmp_workdir), True)
+            base = self._tmp_workdir
         d = base / name
         if d.exists():
             shutil.rmtree(d)

@@ -24,7 +24,7 @@ import numpy as np
 from ._atomic import atomic_path
 from .errors import InputError, MissingDependencyError
 
-__all__ = ["write_report", "build_report", "load_run"]
+__all__ = ["write_report", "build_report", "load_run", "Scene3D", "scene", "export_notebook"]
 
 _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1100px;
@@ -164,6 +164,11 @@ def _scene_html(mesh, scalars=None, cmap="viridis") -> str:
     """pyvista's offline vtk.js export of one scene (a whole HTML document)."""
     import pyvista as pv
 
+    if "VTK_WASM_DIR_OVERRIDE" not in os.environ:
+        # trame-vtklocal, which the export imports, downloads VTK WebAssembly at start unless this names a folder
+        import tempfile
+
+        os.environ["VTK_WASM_DIR_OVERRIDE"] = tempfile.mkdtemp(prefix="ctkit-vtk-wasm-")
     pl = pv.Plotter(off_screen=True, window_size=(800, 500))
     kw = dict(scalars=scalars, cmap=cmap) if scalars is not None else dict(color="ivory")
     pl.add_mesh(mesh, smooth_shading=True, **kw)
@@ -194,6 +199,171 @@ def _scene_html(mesh, scalars=None, cmap="viridis") -> str:
         sys.argv = argv
         pl.close()
     return buf.getvalue()
+
+
+class Scene3D:
+    """An interactive 3-D scene as offline vtk.js HTML, shown inline by notebooks and kept by exports.
+
+    Displaying it in a notebook (its ``_repr_html_``) puts the whole viewer in
+    the cell's output (an ``<iframe srcdoc>``, about 1 MB), so an executed
+    notebook exported with :func:`export_notebook` keeps a scene that turns
+    in the browser with no kernel and no network.
+
+    Attributes
+    ----------
+    html : str
+        The viewer as one HTML document.
+    """
+
+    def __init__(self, html_doc: str, *, title: str = "3-D scene", height: int = 520):
+        self.html = html_doc
+        self.title = title
+        self.height = int(height)
+
+    def _repr_html_(self) -> str:
+        return (f'<iframe class="ctkit-scene" title="{html.escape(self.title)}" '
+                f'style="border:1px solid #ccc;width:100%;height:{self.height}px" '
+                f'srcdoc="{html.escape(self.html, quote=True)}"></iframe>')
+
+    def __repr__(self) -> str:
+        return f"Scene3D({self.title!r}, {len(self.html) / 1e6:.1f} MB of vtk.js)"
+
+
+def scene(mesh, *, scalars: str | None = None, cmap: str = "viridis", title: str = "3-D scene") -> Scene3D:
+    """An offline interactive 3-D view of ``mesh`` for a notebook cell or a report.
+
+    Parameters
+    ----------
+    mesh : pyvista.DataSet
+        A surface or a volume mesh (world mm).
+    scalars : str, optional
+        Point or cell array to colour by; default a plain ivory surface.
+    cmap : str
+        Matplotlib colour map name.
+    title : str
+        The frame's title (accessibility, tests).
+
+    Returns
+    -------
+    Scene3D
+
+    Examples
+    --------
+    >>> import pyvista as pv
+    >>> s = scene(pv.Sphere(radius=5.0))
+    >>> "<iframe" in s._repr_html_()
+    True
+    """
+    return Scene3D(_scene_html(mesh, scalars=scalars, cmap=cmap), title=title)
+
+
+# --------------------------------------------------------------------------- notebooks
+
+#: Blocks of nbconvert's "lab" template that load scripts from CDNs: emptied for an offline file.
+_OFFLINE_TEMPLATE = """{%- extends 'lab/index.html.j2' -%}
+{%- block html_head_js_requirejs -%}{%- endblock html_head_js_requirejs -%}
+{%- block html_head_js_mathjax -%}{%- endblock html_head_js_mathjax -%}
+{%- block html_head_js_mermaidjs -%}{%- endblock html_head_js_mermaidjs -%}
+{%- block jupyter_widgets -%}{%- endblock jupyter_widgets -%}
+"""
+
+_WIDGET_VIEW = "application/vnd.jupyter.widget-view+json"
+
+
+def export_notebook(notebook, out=None, *, execute: bool = True, timeout: float = 600.0,
+                    kernel_name: str = "python3", env: dict | None = None) -> Path:
+    """A notebook as one self-contained HTML report that opens offline.
+
+    The notebook is executed headless (``nbclient``; off-screen VTK), then
+    converted by ``jupyter nbconvert``'s HTML exporter with its ``lab``
+    template, images embedded, and every script the template would load from
+    a CDN (require.js, MathJax, Mermaid, the widget manager) left out. Live
+    widget views need a kernel, so each is replaced by the static picture its
+    widget exported (the ctkit widgets export a PNG); 3-D scenes shown with
+    :func:`scene` stay interactive (offline vtk.js). Formulas in Markdown
+    appear as their TeX source.
+
+    Parameters
+    ----------
+    notebook : path
+        The ``.ipynb`` file (not modified).
+    out : path, optional
+        The HTML file; default next to the notebook with ``.html``. Written atomically.
+    execute : bool
+        Run the notebook first (from its own folder); ``False`` converts the
+        stored outputs.
+    timeout : float
+        Seconds allowed per cell.
+    kernel_name : str
+    env : dict, optional
+        Extra environment variables for the kernel (e.g. ``{"CTKIT_SMALL": "1"}``).
+
+    Returns
+    -------
+    pathlib.Path
+        The HTML file.
+
+    Raises
+    ------
+    InputError
+        The file is not a readable notebook, or a cell failed (the message
+        names the cell and quotes the error).
+    """
+    import tempfile
+
+    try:
+        import nbformat
+        from nbconvert import HTMLExporter
+    except ImportError as exc:
+        raise MissingDependencyError(f"exporting notebooks needs nbconvert: pip install nbconvert ({exc})") from None
+    src = Path(notebook)
+    if not src.is_file():
+        raise InputError(f"{src}: no such notebook")
+    try:
+        nb = nbformat.read(str(src), as_version=4)
+    except Exception as exc:  # noqa: BLE001 - any parse failure is the user's file
+        raise InputError(f"{src}: not a readable Jupyter notebook ({type(exc).__name__}: {exc})") from None
+    target = Path(out) if out is not None else src.with_suffix(".html")
+    if target.resolve() == src.resolve():
+        raise InputError(f"{target}: the report would overwrite the notebook; give another output path")
+    if execute:
+        from nbclient import NotebookClient
+        from nbclient.exceptions import CellExecutionError
+
+        saved = dict(os.environ)
+        os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
+        os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"  # figures into the outputs
+        if not os.environ.get("DISPLAY"):
+            os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+        os.environ.update({k: str(v) for k, v in (env or {}).items()})
+        try:
+            NotebookClient(nb, timeout=timeout, kernel_name=kernel_name,
+                           resources={"metadata": {"path": str(src.resolve().parent)}}).execute()
+        except CellExecutionError as exc:
+            cell = next((i for i, c in enumerate(nb.cells) if any(
+                o.get("output_type") == "error" for o in c.get("outputs", []))), None)
+            where = f"cell {cell}" if cell is not None else "a cell"
+            raise InputError(f"{src}: {where} failed while executing the notebook, so no report was written: "
+                             f"{exc.ename}: {exc.evalue}"[:800]) from None
+        finally:
+            os.environ.clear()
+            os.environ.update(saved)
+    nb.metadata.pop("widgets", None)
+    for cell in nb.cells:
+        for o in cell.get("outputs", []):
+            data = o.get("data")
+            if data and _WIDGET_VIEW in data:
+                data.pop(_WIDGET_VIEW)
+                if len(data) == 1 and "text/plain" in data:
+                    data["text/plain"] = "[interactive widget: run the notebook to use it]"
+    with tempfile.TemporaryDirectory(prefix="ctkit-nbconvert-") as tdir:
+        tpl = Path(tdir) / "ctkit_offline.html.j2"
+        tpl.write_text(_OFFLINE_TEMPLATE, encoding="utf-8")
+        exporter = HTMLExporter(template_file=str(tpl), extra_template_basedirs=[tdir], embed_images=True)
+        body, _ = exporter.from_notebook_node(nb)
+    with atomic_path(target) as tmp:
+        tmp.write_text(body, encoding="utf-8")
+    return target
 
 
 # --------------------------------------------------------------------------- tables

@@ -41,9 +41,26 @@ def test_postbuild_installs_the_package_with_the_widgets_extra_and_disables_comm
     assert os.access(BINDER / "postBuild", os.X_OK) or text.startswith("#!")
 
 
-def test_apt_packages_include_the_solver_and_the_sample_ct():
-    pkgs = {ln.strip() for ln in (BINDER / "apt.txt").read_text().splitlines() if ln.strip() and not ln.startswith("#")}
-    assert {"calculix-ccx", "invesalius-examples"} <= pkgs
+def _apt():
+    return {ln.split("#")[0].strip() for ln in (BINDER / "apt.txt").read_text().splitlines()} - {""}
+
+
+def test_apt_packages_include_the_solver_the_sample_ct_and_the_egl_libraries():
+    assert {"calculix-ccx", "invesalius-examples", "libegl1", "libegl-mesa0", "libgl1-mesa-dri", "libgbm1"} <= _apt()
+
+
+def test_setup_script_installs_the_binder_packages():
+    out = subprocess.run(["bash", "-c", "cd " + str(REPO) + " && "
+                          "mapfile -t debs < <(sed -e 's/#.*//' -e '/^[[:space:]]*$/d' binder/apt.txt); "
+                          "printf '%s\\n' \"${debs[@]}\""], capture_output=True, text=True, check=True).stdout
+    assert set(out.split()) == _apt()
+    assert "binder/apt.txt" in (BINDER / "setup.sh").read_text()
+
+
+def test_the_binder_debian_packages_are_installed_here():
+    missing = [p for p in sorted(_apt()) if subprocess.run(
+        ["dpkg-query", "-W", "-f=${Status}", p], capture_output=True, text=True).stdout != "install ok installed"]
+    assert not missing, f"run `bash binder/setup.sh`: missing Debian packages {missing}"
 
 
 def test_start_script_sets_the_vtk_environment_and_runs_the_command(tmp_path):

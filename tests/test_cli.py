@@ -99,3 +99,20 @@ def test_run_with_a_bad_configuration_names_the_key(tmp_path):
     res = run("run", str(config), "--input", str(tmp_path), "--out", str(tmp_path / "o"))
     assert res.returncode == 2
     assert "surface.target_reduction" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_report_exports_a_notebook_with_its_stored_outputs(tmp_path, capsys):
+    import nbformat
+
+    nb = nbformat.v4.new_notebook()
+    cell = nbformat.v4.new_code_cell("print('stiffness 757.7 N/mm')")
+    cell.outputs = [nbformat.v4.new_output("stream", name="stdout", text="stiffness 757.7 N/mm\n")]
+    nb.cells = [nbformat.v4.new_markdown_cell("# Vertebra lesson"), cell]
+    path = tmp_path / "lesson.ipynb"
+    nbformat.write(nb, str(path))
+    assert main(["report", str(path), "--no-execute", "--output", str(tmp_path / "out.html")]) == 0
+    assert "wrote" in capsys.readouterr().out
+    text = (tmp_path / "out.html").read_text(encoding="utf-8")
+    assert "Vertebra lesson" in text and "stiffness 757.7 N/mm" in text
+    bad = run("report", str(tmp_path / "missing.ipynb"))
+    assert bad.returncode == 2 and "missing.ipynb: no such notebook" in bad.stderr

@@ -233,3 +233,21 @@ def test_fe_stage_prescribes_the_strain_on_the_slabs(tmp_path):
     assert pl.results["mesh"].source == "memory"
     # bonded plates also hold the sides: stiffer than frictionless ones
     assert pl.results["fe"].info["stiffness_N_per_mm"] > fe["stiffness_N_per_mm"]
+
+
+def test_an_unreadable_edit_log_changes_no_parameter(tmp_path):
+    pl = Pipeline(None)
+    with pytest.raises(ParameterError, match="edit.log: .*missing.json does not exist"):
+        pl.set_params(edit__log=str(tmp_path / "missing.json"), surface__target_reduction=0.5)
+    assert pl.params["edit"]["log"] is None and pl.params["surface"]["target_reduction"] == 0.8
+
+
+def test_a_pipeline_without_cache_removes_its_work_folder_when_collected(sphere):
+    import gc
+
+    pl = Pipeline(sphere.image)
+    work = pl._workdir("fe").parent
+    assert work.is_dir()
+    del pl
+    gc.collect()
+    assert not work.exists()

@@ -103,3 +103,94 @@ def test_report_opens_offline_in_chromium_and_the_3d_scene_draws(run_dir):
     assert std > 5, "the 3-D scene drew nothing"
     assert blocked == [], blocked
     assert not errors, errors
+
+
+def _notebook(path, cells):
+    import nbformat
+
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_markdown_cell(c[1:]) if c.startswith("#") else nbformat.v4.new_code_cell(c)
+                for c in cells]
+    nbformat.write(nb, str(path))
+    return path
+
+
+def _open_offline(path, frame_selector):
+    """Open ``path`` in headless Chromium with the network cut; the std of the scene canvas' pixels."""
+    playwright = pytest.importorskip("playwright.sync_api")
+    exe = shutil.which("chromium")
+    if exe is None:
+        pytest.fail("chromium not found: run `bash binder/setup.sh` (installs the Debian package chromium)")
+    from PIL import Image
+
+    blocked, errors = [], []
+
+    def route(r):
+        if r.request.url.startswith(("file:", "data:", "about:", "blob:")):
+            r.continue_()
+        else:
+            blocked.append(r.request.url)
+            r.abort()
+
+    with playwright.sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
+        ctx = p.chromium.launch_persistent_context(profile, executable_path=exe, headless=True, args=CHROMIUM_ARGS,
+                                                   viewport={"width": 1200, "height": 900})
+        try:
+            ctx.route("**/*", route)
+            page = ctx.new_page()
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(path.resolve().as_uri())
+            text = page.content()
+            page.locator(frame_selector).first.scroll_into_view_if_needed()
+            canvas = page.frame_locator(frame_selector).first.locator("canvas").first
+            canvas.wait_for(timeout=20000)
+            std = 0.0
+            for _ in range(40):
+                img = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB"), float)
+                std = float(img.std(axis=(0, 1)).mean())
+                if std > 5:
+                    break
+                time.sleep(0.25)
+        finally:
+            ctx.close()
+    return std, blocked, errors, text
+
+
+@pytest.mark.slow
+def test_an_executed_notebook_exports_to_one_offline_html_file_whose_scene_draws(tmp_path):
+    import re
+
+    from ctkit.report import export_notebook
+
+    nb = _notebook(tmp_path / "lesson.ipynb", [
+        "# A lesson\nThe bone of a phantom, $E = a \\rho^b$.",
+        "import pyvista as pv\nfrom ctkit.report import scene\nscene(pv.Sphere(radius=5.0), title='ball')",
+        "import matplotlib.pyplot as plt\nplt.plot([1, 2, 3]); plt.show()",
+        "import ipywidgets as w\nw.IntSlider(3)",
+    ])
+    before = nb.read_bytes()
+    out = export_notebook(nb, env={"CTKIT_SMALL": "1"})
+    assert out == tmp_path / "lesson.html" and nb.read_bytes() == before
+    text = out.read_text(encoding="utf-8")
+    assert not re.search(r'<(script|link|img)[^>]+(src|href)="(https?:)?//', text)
+    assert "A lesson" in text and 'src="data:image/png;base64,' in text and 'class="ctkit-scene"' in text
+    assert "application/vnd.jupyter.widget-view+json" not in text
+    std, blocked, errors, _ = _open_offline(out, "iframe.ctkit-scene")
+    assert std > 5, "the 3-D scene drew nothing"
+    assert blocked == [], blocked
+    assert not errors, errors
+
+
+def test_a_failing_notebook_names_the_cell_and_writes_nothing(tmp_path):
+    from ctkit.errors import InputError
+    from ctkit.report import export_notebook
+
+    nb = _notebook(tmp_path / "broken.ipynb", ["x = 1", "raise ValueError('no bone here')"])
+    with pytest.raises(InputError, match=r"cell 1 failed.*ValueError: no bone here"):
+        export_notebook(nb)
+    assert not (tmp_path / "broken.html").exists()
+    (tmp_path / "junk.ipynb").write_text("not json", encoding="utf-8")
+    with pytest.raises(InputError, match="junk.ipynb: not a readable Jupyter notebook"):
+        export_notebook(tmp_path / "junk.ipynb")
+    with pytest.raises(InputError, match="would overwrite the notebook"):
+        export_notebook(nb, nb, execute=False)

@@ -6,10 +6,11 @@ itself in its constructor. This package depends on ``ctkit``; ``ctkit`` never
 imports it (an import-linter contract in ``pyproject.toml``).
 """
 
+from .app import PipelineApp
 from .edit import EditWidget
 from .snake import SnakeWidget
 from .surface import SurfaceWidget
 from .threshold import ThresholdWidget
 from .viewer import VolumeViewer
 
-__all__ = ["EditWidget", "SnakeWidget", "SurfaceWidget", "ThresholdWidget", "VolumeViewer"]
+__all__ = ["PipelineApp", "EditWidget", "SnakeWidget", "SurfaceWidget", "ThresholdWidget", "VolumeViewer"]

@@ -1,0 +1,266 @@
+"""End to end in a real browser: notebooks served by Voila, headless Chromium, the widgets' controls.
+
+A private Voila server (127.0.0.1, random port, a token) serves two
+notebooks written into a temporary folder: one with the ThresholdWidget,
+whose range slider is moved through its readout as a user would, and one
+with the PipelineApp, whose surface stage is run, changed and run again from
+the page. Voila's page talks to the kernel without subshells, so widget
+callbacks run on the kernel's main thread; the tests check the pictures
+either way (a frame drawn off the main thread is noise). Everything Voila
+writes goes into temporary directories; the user's Jupyter set-up is
+neither read nor touched. Playwright drives Debian's Chromium; its own
+browsers are never installed.
+"""
+
+import json
+import os
+import re
+import secrets
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from tests.widgets.test_browser import CHROMIUM_ARGS, _background_fraction, _changed, _free_port, _move_slider, _pixels
+
+pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parents[2]
+
+# The report label shows what the kernel saw: the range, the callbacks' threads, the render jobs.
+THRESHOLD_CELLS = [
+    "import json, threading\n"
+    "import ipywidgets as ipw\n"
+    "from ctkit import data\n"
+    "from widgets.threshold import ThresholdWidget\n"
+    "ph = data.vertebra(size=(128, 112, 36), spacing=(0.5, 0.5, 1.0))\n"
+    "w = ThresholdWidget(ph.image, lower=226, upper=3071)\n"
+    "report = ipw.Label(value='{}')\n"
+    "report.add_class('ctkit-test-report')\n"
+    "threads = []\n"
+    "def on_change(change):\n"
+    "    threads.append(threading.current_thread().name)\n"
+    "    report.value = json.dumps({'lower': change['new'][0], 'threads': threads,\n"
+    "                               'jobs': w._scene.runner.stats})\n"
+    "w.observe(on_change)",
+    "display(w, report)",
+]
+
+APP_CELLS = [
+    "from ctkit import data\n"
+    "from widgets.app import PipelineApp\n"
+    "ph = data.vertebra(size=(80, 72, 28), spacing=(1.5, 1.5, 1.5), noise_hu=0.0)\n"
+    "app = PipelineApp(ph)\n"
+    "app",
+]
+
+
+def _write_notebook(path: Path, cells) -> None:
+    nb = {
+        "nbformat": 4, "nbformat_minor": 5,
+        "metadata": {"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}},
+        "cells": [{"cell_type": "code", "id": f"c{i}", "metadata": {}, "execution_count": None, "outputs": [],
+                   "source": src} for i, src in enumerate(cells)],
+    }
+    path.write_text(json.dumps(nb))
+
+
+def _wait_http(url: str, proc: subprocess.Popen, timeout: float, log: Path) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            tail = log.read_text(errors="replace")[-3000:]
+            raise RuntimeError(f"Voila exited with code {proc.returncode}:\n{tail}")
+        try:
+            with urllib.request.urlopen(url, timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            time.sleep(0.25)
+    raise TimeoutError(f"Voila did not answer {url} within {timeout} s")
+
+
+@pytest.fixture(scope="module")
+def voila(tmp_path_factory):
+    """A private Voila server on 127.0.0.1 (random port, token) serving the test notebooks; killed at the end."""
+    if shutil.which("chromium") is None:
+        pytest.fail("Debian chromium not found: run `bash binder/setup.sh` (installs it)")
+    tmp = tmp_path_factory.mktemp("voila")
+    root = tmp / "root"
+    root.mkdir()
+    _write_notebook(root / "threshold.ipynb", THRESHOLD_CELLS)
+    _write_notebook(root / "app.ipynb", APP_CELLS)
+    dirs = {k: tmp / k.lower() for k in ("JUPYTER_CONFIG_DIR", "JUPYTER_RUNTIME_DIR", "JUPYTER_DATA_DIR",
+                                         "IPYTHONDIR")}
+    connections = tmp / "connections"
+    for d in (*dirs.values(), connections):
+        d.mkdir()
+    env = dict(os.environ, **{k: str(v) for k, v in dirs.items()})
+    env.update(PYVISTA_OFF_SCREEN="true", MPLBACKEND="Agg",
+               PYTHONPATH=os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    port, token = _free_port(), secrets.token_hex(16)
+    log_path = tmp / "voila.log"
+    log = open(log_path, "wb")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "voila", str(root), "--no-browser", "--Voila.ip=127.0.0.1", f"--Voila.port={port}",
+         "--Voila.port_retries=0", f"--Voila.token={token}", f"--Voila.root_dir={root}",
+         f"--Voila.connection_dir_root={connections}", "--VoilaConfiguration.show_tracebacks=True"],
+        cwd=root, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        _wait_http(f"{url}/?token={token}", proc, 60, log_path)
+        yield {"url": url, "token": token, "tmp": tmp, "log": log_path}
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)  # Voila shuts its kernels down
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)  # the server's own session (start_new_session)
+                proc.wait(timeout=5)
+        log.close()
+
+
+@pytest.fixture
+def page(voila, tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            str(tmp_path / "chromium-profile"), executable_path=shutil.which("chromium"), headless=True,
+            args=CHROMIUM_ARGS, viewport={"width": 1400, "height": 1200})
+        try:
+            yield ctx.new_page()
+        finally:
+            ctx.close()
+
+
+class _NoRedirect(urllib.request.HTTPRedirectHandler):
+    def redirect_request(self, *args, **kwargs):
+        return None
+
+
+def test_the_token_is_required(voila):
+    opener = urllib.request.build_opener(_NoRedirect)
+    with pytest.raises(urllib.error.HTTPError) as info:
+        opener.open(f"{voila['url']}/voila/render/threshold.ipynb", timeout=10)
+    info.value.close()
+    assert info.value.code in (302, 401, 403)  # sent to the login page, no notebook runs
+    with opener.open(f"{voila['url']}/?token={voila['token']}", timeout=10) as r:
+        assert r.status == 200
+
+
+def _report(page) -> dict:
+    return json.loads(page.locator(".ctkit-test-report").inner_text() or "{}")
+
+
+def test_threshold_slider_updates_views_in_voila(voila, page):
+    page.goto(f"{voila['url']}/voila/render/threshold.ipynb?token={voila['token']}", timeout=120_000)
+    view3d = page.locator("img.ctkit-3d-view")
+    overlay = page.locator("img.ctkit-slice-view")
+    readout = page.locator(".ctkit-threshold-range .widget-readout")
+    view3d.wait_for(state="visible", timeout=60_000)
+    page.wait_for_function(
+        "() => [...document.querySelectorAll('img.ctkit-3d-view, img.ctkit-slice-view')]"
+        ".every(i => i.complete && i.naturalWidth > 0)", timeout=30_000)
+    assert readout.inner_text().replace(" ", "") == "226–3071"
+    first = _background_fraction(_pixels(view3d))
+
+    times1 = _move_slider(page, readout, view3d, overlay, "900-3071")
+    page.wait_for_function("() => document.querySelector('.ctkit-test-report').innerText.includes('900')",
+                           timeout=10_000)
+    report1 = _report(page)
+    times2 = _move_slider(page, readout, view3d, overlay, "1300-3071")
+    page.wait_for_function("() => document.querySelector('.ctkit-test-report').innerText.includes('1300')",
+                           timeout=10_000)
+    report2 = _report(page)
+    for label, t in (("first move", times1), ("second move", times2)):
+        ms = {k: f"{t[k] * 1000:.0f}" if k in t else "-" for k in ("overlay_frame", "3d_frame", "overlay", "3d")}
+        print(f"\nVoila, {label}: slider -> new slice overlay {ms['overlay_frame']} ms, -> new 3-D view "
+              f"{ms['3d_frame']} ms (pixel change seen by polling screenshots: {ms['overlay']} / {ms['3d']} ms); "
+              f"callbacks on {report2['threads'][-1:]}, render jobs {report2['jobs']}")
+    assert readout.inner_text().replace(" ", "") == "1300–3071"
+    assert (report1["lower"], report2["lower"]) == (900, 1300)
+    assert first > 0.5
+    for t in (times1, times2):
+        assert "overlay" in t, "the slice overlay did not change within 20 s"
+        assert "3d" in t, "the 3-D view did not change within 20 s"
+        assert t["background"] > 0.5, "the 3-D view is garbled (rendered off the main thread?)"
+    jobs = report2["jobs"]
+    if report2["threads"][-1] != "MainThread":  # callbacks on another thread: renders were handed over
+        assert jobs["dispatched"] > 0
+    else:
+        assert jobs["direct"] >= 2
+
+
+def _status(page, stage: str) -> str:
+    return page.locator(f".ctkit-app-{stage}-status").inner_text()
+
+
+def _wait_text(page, selector: str, pattern: str, timeout: float = 30.0) -> str:
+    end = time.monotonic() + timeout
+    text = ""
+    while time.monotonic() < end:
+        text = page.locator(selector).inner_text()
+        if re.search(pattern, text):
+            return text
+        time.sleep(0.05)
+    raise AssertionError(f"{selector} did not show {pattern!r} within {timeout} s; it shows {text!r}")
+
+
+def _type_into(page, locator, text: str) -> None:
+    locator.click()
+    page.keyboard.press("Control+A")
+    page.keyboard.type(text)
+    page.keyboard.press("Enter")
+
+
+def test_pipeline_app_reruns_only_the_changed_stage_in_voila(voila, page):
+    page.goto(f"{voila['url']}/voila/render/app.ipynb?token={voila['token']}", timeout=120_000)
+    page.locator(".ctkit-app-run-all").wait_for(state="visible", timeout=60_000)
+    page.get_by_role("tab", name="surface").click()
+    view = page.locator("img.ctkit-app-surface-view")
+    assert _status(page, "surface") == "extract: not run yet; adjust: not run yet"
+
+    page.locator(".ctkit-app-run-surface").click()
+    _wait_text(page, ".ctkit-app-surface-status", r"extract: computed .*adjust: computed")
+    page.wait_for_function("() => { const i = document.querySelector('img.ctkit-app-surface-view');"
+                           " return i && i.complete && i.naturalWidth > 0; }", timeout=30_000)
+    end = time.monotonic() + 20
+    while time.monotonic() < end and _background_fraction(_pixels(view)) > 0.99:
+        time.sleep(0.05)
+    before = _pixels(view)
+    assert 0.3 < _background_fraction(before) < 0.99, "the surface preview is empty or garbled"
+    n_before = int(re.search(r"adjusted: ([\d,]+)", page.locator(".ctkit-app-surface-info").inner_text())
+                   .group(1).replace(",", ""))
+
+    # a late parameter through the slider's readout: only the adjustment is out of date, then re-run
+    _type_into(page, page.locator(".ctkit-app-surface-target-reduction .widget-readout"), "0.3")
+    _wait_text(page, ".ctkit-app-surface-status", r"extract: computed .*adjust: parameters changed")
+    t0 = time.perf_counter()
+    page.locator(".ctkit-app-run-surface").click()
+    _wait_text(page, ".ctkit-app-surface-status", r"extract: from memory .*adjust: computed")
+    _wait_text(page, ".ctkit-app-segment-status", r"from memory")
+    end = time.monotonic() + 20
+    while time.monotonic() < end and _changed(before, _pixels(view)) < 0.002:
+        time.sleep(0.05)
+    rerun_s = time.perf_counter() - t0
+    after = _pixels(view)
+    assert _changed(before, after) >= 0.002, "the surface preview did not change"
+    assert _background_fraction(after) > 0.3
+    n_after = int(re.search(r"adjusted: ([\d,]+)", page.locator(".ctkit-app-surface-info").inner_text())
+                  .group(1).replace(",", ""))
+    assert n_after > 2 * n_before  # 70 % of the triangles kept instead of 20 %
+    print(f"\nVoila, PipelineApp: target_reduction 0.8 -> 0.3, run to surface -> new preview in "
+          f"{rerun_s * 1000:.0f} ms ({n_before:,} -> {n_after:,} triangles)")
+
+    # a bad value: the app names the parameter
+    _type_into(page, page.locator(".ctkit-app-surface-pass-band input"), "5")
+    err = _wait_text(page, ".ctkit-app-error", r"surface\.pass_band")
+    assert "must be <= 2" in err
