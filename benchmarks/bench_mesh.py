@@ -147,17 +147,19 @@ def main(argv=None) -> int:
     diag = float(np.linalg.norm(np.ptp(surf.points, axis=0)))
     print(f"bounding-box diagonal {diag:.1f} mm; fast preset = {PRESETS['fast']}")
 
+    fast = PRESETS["fast"].as_dict()
     cases = [
         ("pytetwild defaults", "default", {}),
         ('"fast" preset', "fast", {}),
         ("stop energy 20", MeshSettings(stop_energy=20.0), {}),
-        ("stop energy 20, 6 passes", MeshSettings(stop_energy=20.0, num_opt_iter=6), {}),
         ("coarsen", MeshSettings(coarsen=True), {}),
         ("envelope 2e-3", MeshSettings(epsilon_fac=2e-3), {}),
-        ("envelope 2e-3, stop 20", MeshSettings(epsilon_fac=2e-3, stop_energy=20.0), {}),
-        ("envelope 2e-3, 2 passes, stop 50", MeshSettings(epsilon_fac=2e-3, stop_energy=50.0, num_opt_iter=2), {}),
-        ('"fast", no input simplification', MeshSettings(**{**PRESETS["fast"].as_dict(), "simplify": False}), {}),
-        ('"fast", edge 0.02 diag', "fast", dict(edge_length=0.02 * diag)),
+        ("input decimated 2/3 first", MeshSettings(presimplify=2.0 / 3.0), {}),
+        ('"fast", stop energy 20', MeshSettings(**{**fast, "stop_energy": 20.0}), {}),
+        ('"fast", input decimated 80 %', MeshSettings(**{**fast, "presimplify": 0.8}), {}),
+        ('"fast", no input decimation', MeshSettings(**{**fast, "presimplify": 0.0}), {}),
+        ('"fast", 2 optimisation passes', MeshSettings(**{**fast, "num_opt_iter": 2}), {}),
+        ('"fast" at the defaults\' count', "fast", dict(edge_length=0.02 * diag)),
     ]
     runs: dict[str, list] = {}
     order = [c for c in cases]

@@ -214,20 +214,28 @@ class MeshSettings:
 
 #: Named presets. ``"default"`` is fTetWild's own defaults (best quality, slow).
 #: ``"fast"`` (chosen with ``benchmarks/bench_mesh.py`` on the vertebra
-#: phantom surface, ~24k triangles from the surface stage) stops the
-#: optimisation once the worst element's AMIPS energy is below 20 instead of
-#: 10 (20 still keeps face angles above ~5 degrees, the ABAQUS warning limit);
-#: widens the envelope to 2e-3 of the diagonal (0.15 mm on a C5, well under the
-#: 0.375 mm pixel), which makes fTetWild's input simplification, triangle
-#: insertion and every optimisation pass cheaper; and uses a finer ideal edge
-#: (0.03 of the diagonal) to give back part of the elements the wider envelope
-#: saves. On the phantom it kept 0 errors and 0 warnings, with about 40 % of
-#: the defaults' elements, in a third to a half of their time (see the
-#: benchmark's table; skipping the input simplification or capping the passes
-#: was not reliably faster and let warnings in).
+#: phantom surface, ~24k triangles from the surface stage) changes four knobs:
+#:
+#: * the envelope is 2e-3 of the diagonal instead of 1e-3 (0.15 mm on a C5,
+#:   under half the 0.375 mm pixel): input simplification, triangle insertion
+#:   and every optimisation pass have less to do;
+#: * two thirds of the input triangles are removed first by
+#:   :func:`ctkit.surface.decimate` within half that envelope
+#:   (``presimplify``), in a fraction of a second, where fTetWild's own
+#:   simplification of the full input took 3-4 s;
+#: * the optimisation stops once the worst element's AMIPS energy is below 15
+#:   instead of 10; 20 was tried and let a few elements past the ABAQUS
+#:   aspect-ratio and face-angle limits in some runs;
+#: * a finer ideal edge (0.03 of the diagonal) gives back part of the
+#:   elements the wider envelope saves.
+#:
+#: On the phantom it kept 0 errors and 0 warnings with about 45 % of the
+#: defaults' elements, in under a third of their time (the benchmark prints
+#: the table, with the same preset forced to the defaults' element count:
+#: then it is only about twice as fast).
 PRESETS: dict[str, MeshSettings] = {
     "default": MeshSettings(),
-    "fast": MeshSettings(edge_length_fac=0.03, epsilon_fac=2e-3, stop_energy=20.0),
+    "fast": MeshSettings(edge_length_fac=0.03, epsilon_fac=2e-3, stop_energy=15.0, presimplify=2.0 / 3.0),
 }
 
 
@@ -860,7 +868,9 @@ def meshing_info(mesh: pv.UnstructuredGrid) -> dict:
     ``seconds`` (wall clock, all of it), ``ftetwild_seconds`` and
     ``ftetwild_cpu_seconds`` (fTetWild itself; CPU time summed over its
     threads), ``peak_memory_mb`` (of the fTetWild process), ``trials``
-    (one entry per fTetWild run) and ``parts``. An empty dict when the mesh
+    (one entry per fTetWild run, with the input decimation ``presimplify``
+    did: triangles in and out, its error bound, its time; ``None`` when it
+    did not run) and ``parts``. An empty dict when the mesh
     was not made by ctkit.
     """
     text = _text_field(mesh, "meshing")
@@ -1027,8 +1037,9 @@ def tetrahedralize(
         run is recorded in the metadata. A user-given ``epsilon`` stays fixed.
     quality : {"default", "fast"} or MeshSettings
         fTetWild preset (:data:`PRESETS`): ``"default"`` is fTetWild's own
-        (slow, best); ``"fast"`` is a few times faster within the ABAQUS limits
-        (wider envelope, looser stop energy, finer ideal edge). Explicit
+        (slow, best); ``"fast"`` is about three times faster within the ABAQUS
+        limits (wider envelope, input decimated first, looser stop energy,
+        finer ideal edge) with fewer elements. Explicit
         ``edge_length`` / ``epsilon`` override the preset's.
     conformal : bool
         With several parts: one mesh whose parts share interface nodes (True),
@@ -1214,7 +1225,8 @@ def tetrahedralize(
         trials=[dict(edge_length_mm=float(t["edge_length_mm"]), epsilon_mm=float(t["epsilon_mm"]),
                      n_elements=int(t["n_elements"]),
                      seconds=float(sum(i["seconds"] for i in t["infos"])),
-                     ftetwild_kwargs=[i["kwargs"] for i in t["infos"]]) for t in trials],
+                     ftetwild_kwargs=[i["kwargs"] for i in t["infos"]],
+                     presimplify=[i.get("presimplify") for i in t["infos"]]) for t in trials],
         parts=[dict(name=p.name, input_triangles=int(len(p.faces)), input_volume_mm3=p.volume,
                     n_elements=int(counts[i])) for i, p in enumerate(parts)],
         note="fTetWild's element count varies from run to run on the same input (about +-7 %)",

@@ -19,6 +19,7 @@ from ctkit.mesh import (
     PRESETS,
     TET_FACES,
     MeshingCancelled,
+    MeshSettings,
     boundary_faces,
     check_conformity,
     check_mesh,
@@ -387,3 +388,39 @@ def test_tetrahedralize_order_2():
     assert set(np.unique(mesh.celltypes)) == {pv.CellType.QUADRATIC_TETRA}
     assert check_mesh(mesh).n_errors == 0
     assert json.loads(str(mesh.field_data["meshing"][0]))["order"] == 2
+
+
+# --------------------------------------------------------------------------- input decimation (presimplify)
+
+
+def test_presimplify_decimates_the_input_within_half_the_envelope_first():
+    ball = pv.Icosphere(radius=10.0, nsub=5)  # 20480 triangles
+    eps = 0.1
+    settings = MeshSettings(**{**PRESETS["fast"].as_dict(), "presimplify": 0.75})
+    mesh = tetrahedralize(ball, edge_length=3.0, epsilon=eps, quality=settings)
+    pre = meshing_info(mesh)["trials"][0]["presimplify"][0]
+    assert pre["n_faces_in"] == ball.n_cells and pre["n_faces_out"] <= 0.3 * ball.n_cells
+    assert pre["max_error_mm"] == pytest.approx(eps / 2)
+    # the boundary stays within the envelope of the *input* plus the decimation's bound
+    r = np.linalg.norm(np.asarray(mesh.points) - np.asarray(ball.center), axis=1)
+    cells = np.asarray(mesh.cell_connectivity).reshape(-1, 4)
+    bf = boundary_faces(mesh)
+    outer = r[np.unique(cells[bf[:, 0][:, None], TET_FACES[bf[:, 1]]])]
+    assert np.abs(outer - 10.0).max() <= 1.5 * eps + 0.02  # + the icosphere's own chord error
+    assert check_mesh(mesh).n_errors == 0
+    assert ball.n_cells == 20480  # the input is not modified
+
+
+def test_presimplify_is_skipped_for_small_inputs_and_for_several_parts(ball, boxes):
+    settings = MeshSettings(**{**PRESETS["fast"].as_dict(), "presimplify": 0.5})
+    small = tetrahedralize(ball, edge_length=4.0, quality=settings)  # 1280 triangles: nothing to gain
+    assert meshing_info(small)["trials"][0]["presimplify"] == [None]
+    multi = tetrahedralize(boxes, edge_length=2.0, quality=settings)
+    assert meshing_info(multi)["trials"][0]["presimplify"] == [None]
+
+
+@pytest.mark.parametrize("bad", [dict(presimplify=1.0), dict(presimplify=-0.1), dict(stop_energy=0.0),
+                                 dict(edge_length_fac=2.0), dict(num_opt_iter=1.5)])
+def test_mesh_settings_are_checked(bad):
+    with pytest.raises(ParameterError, match="MeshSettings." + next(iter(bad))):
+        MeshSettings(**bad)
