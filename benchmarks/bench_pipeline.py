@@ -79,14 +79,22 @@ def main(argv=None) -> int:
         red = params["surface"]["target_reduction"]
         pl.set_params(surface__target_reduction=round(red - 0.1, 3))
         t_full_again, _ = timed(pl.run)
-        print(f"\nre-run after surface__target_reduction {red} -> {red - 0.1:.2f}: {t_full_again:.1f} s "
-              f"(first run {t_first / t_full_again:.1f}x slower; the mesh re-runs on the new surface)")
+        ratio = t_first / t_full_again
+        print(f"\nre-run after surface__target_reduction {red} -> {red - 0.1:.2f}: {t_full_again:.1f} s, "
+              f"{ratio:.1f}x faster than the first run (target >= 5x: {'met' if ratio >= 5 else 'missed'})")
         table(pl)
+        must = [r for r in pl.results.values() if r.source == "computed"]
+        t_must = sum(r.seconds for r in must)
+        first_steps = {r.step: r.seconds for r in pl.results.values()}
+        print(f"  what a new reduction must recompute ({', '.join(r.step for r in must)}: a new surface is a new "
+              f"fTetWild input, so a new mesh, new materials and a new solve) took {t_must:.1f} s now; the steps "
+              f"served from the cache took {sum(v for k, v in first_steps.items() if k not in {r.step for r in must}):.1f} s "
+              f"in the first run: the most any cache can give here is {t_first / max(t_must, 1e-9):.1f}x")
         pl.set_params(surface__target_reduction=round(red - 0.2, 3))
         t_surf_again, _ = timed(lambda: pl.run(until="surface"))
         print(f"\nup to the surface only, after another change of the reduction: {t_surf_again:.2f} s vs "
               f"{t_surf_first:.2f} s computed from scratch: {t_surf_first / t_surf_again:.1f}x faster "
-              f"(target >= 5x)")
+              f"(what the surface widget and PipelineApp's surface tab re-run)")
         resumed = Pipeline(ph.image, params=first_params, cache_dir=Path(tmp) / "cache")
         t_disk, _ = timed(resumed.run)
         print(f"new pipeline resuming from the disk cache: {t_disk:.2f} s ({t_first / t_disk:.1f}x faster than "

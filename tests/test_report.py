@@ -63,43 +63,8 @@ def test_report_can_be_rebuilt_from_the_run_folder_alone(run_dir, tmp_path):
 
 @pytest.mark.slow
 def test_report_opens_offline_in_chromium_and_the_3d_scene_draws(run_dir):
-    playwright = pytest.importorskip("playwright.sync_api")
-    exe = shutil.which("chromium")
-    if exe is None:
-        pytest.fail("chromium not found: run `bash binder/setup.sh` (installs the Debian package chromium)")
-    from PIL import Image
-
-    blocked = []
-
-    def route(r):
-        if r.request.url.startswith(("file:", "data:", "about:", "blob:")):
-            r.continue_()
-        else:
-            blocked.append(r.request.url)
-            r.abort()
-
-    with playwright.sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
-        ctx = p.chromium.launch_persistent_context(profile, executable_path=exe, headless=True, args=CHROMIUM_ARGS,
-                                                   viewport={"width": 1200, "height": 900})
-        try:
-            ctx.route("**/*", route)
-            page = ctx.new_page()
-            errors = []
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            page.goto((run_dir / "report.html").resolve().as_uri())
-            assert PLANTED not in page.content()
-            page.locator("#scene3d").scroll_into_view_if_needed()
-            canvas = page.frame_locator("#scene3d").locator("canvas").first
-            canvas.wait_for(timeout=20000)
-            std = 0.0
-            for _ in range(40):  # the first frame can take a moment
-                img = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB"), float)
-                std = float(img.std(axis=(0, 1)).mean())
-                if std > 5:
-                    break
-                time.sleep(0.25)
-        finally:
-            ctx.close()
+    std, blocked, errors, text = _open_offline(run_dir / "report.html", "#scene3d")
+    assert PLANTED not in text
     assert std > 5, "the 3-D scene drew nothing"
     assert blocked == [], blocked
     assert not errors, errors

@@ -8,9 +8,12 @@ imports it (an import-linter contract in ``pyproject.toml``).
 
 from .app import PipelineApp
 from .edit import EditWidget
+from .material import MaterialWidget
+from .mesh import MeshWidget
 from .snake import SnakeWidget
 from .surface import SurfaceWidget
 from .threshold import ThresholdWidget
 from .viewer import VolumeViewer
 
-__all__ = ["PipelineApp", "EditWidget", "SnakeWidget", "SurfaceWidget", "ThresholdWidget", "VolumeViewer"]
+__all__ = ["EditWidget", "MaterialWidget", "MeshWidget", "PipelineApp", "SnakeWidget", "SurfaceWidget",
+           "ThresholdWidget", "VolumeViewer"]

@@ -1,0 +1,200 @@
+"""MaterialWidget: calibration and law to moduli, the views, and the CalculiX compression test."""
+
+import io
+
+import numpy as np
+import pytest
+import pyvista
+
+from ctkit.convert import array_to_image
+from ctkit.errors import CTKitError, InputError, ParameterError
+from ctkit.material import LAWS, Calibration, convert_density, map_material
+from ctkit.mesh import orient_elements
+from widgets.material import MaterialWidget
+
+pyvista.OFF_SCREEN = True
+
+VIEW = (220, 180)
+
+
+def ct(hu=None):
+    """24^3 voxels of 1 mm: uniform ``hu``, or HU rising along x (200 + 60 HU/mm)."""
+    z, y, x = np.mgrid[0:24, 0:24, 0:24]
+    arr = np.full(x.shape, hu, np.int16) if hu is not None else (200 + 60 * x).astype(np.int16)
+    return array_to_image(arr, spacing=(1.0, 1.0, 1.0))
+
+
+def prism():
+    """Positively oriented tetrahedra filling the box 2..10 x 2..10 x 2..18 mm (8 x 8 mm section, 16 mm long)."""
+    grid, _ = orient_elements(pyvista.ImageData(dimensions=(5, 5, 9), spacing=(2.0, 2.0, 2.0),
+                                                origin=(2.0, 2.0, 2.0)).to_tetrahedra())
+    return grid
+
+
+def pixels(png: bytes) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
+
+
+def changed(a: bytes, b: bytes) -> float:
+    pa, pb = pixels(a), pixels(b)
+    assert pa.shape == pb.shape
+    return float((np.abs(pa - pb).max(axis=2) > 24).mean())
+
+
+@pytest.fixture(scope="module")
+def shared():
+    w = MaterialWidget(prism(), ct(), view_size=(80, 60))
+    yield w
+    w.close()
+
+
+def test_params_round_trip_observers_and_the_moduli():
+    w = MaterialWidget(prism(), ct(), view_size=VIEW)
+    try:
+        p = w.get_params()
+        assert (p["calibration"], p["law"], p["method"], p["n_bins"], p["color_by"]) == \
+            ("nominal", "morgan2003_vertebra", "E-integral", 0, "E")
+        assert w.state == "idle" and w.fe_stale  # no solve in the constructor
+        seen = []
+        w.observe(seen.append)
+        new = dict(p, calibration="linear", slope=0.0008, intercept=0.01, density="apparent", law="morgan2003_pooled",
+                   method="HU-mean", n_bins=4, axis="x", strain=0.002, slab_mm=0.5, supports="fixed",
+                   color_by="density", clip_axis="z", clip_position=0.3, clip_mode="exact", clip_invert=True)
+        w.set_params(**new)
+        assert w.get_params() == new and len(seen) == 1 and seen[0]["new"] == new and seen[0]["old"] == p
+        ref = map_material(prism(), ct(), calibration=Calibration.linear(0.0008, 0.01, "apparent"),
+                           law="morgan2003_pooled", method="HU-mean", n_bins=4)
+        for name in ("HU", "density", "E", "E_element", "material"):
+            np.testing.assert_allclose(w.result.cell_data[name], ref.cell_data[name])
+        assert len(np.unique(w.result.cell_data["E"])) == 4
+        assert "4 materials" in w._w_readout.value and "morgan" in w._w_readout.value.lower()
+        w._w["law"].value = "keller1994_femur"  # as the browser sets it
+        assert seen[-1]["old"]["law"] == "morgan2003_pooled" and seen[-1]["new"]["law"] == "keller1994_femur"
+        assert "Keller" in w._w_readout.value
+        w._w["calibration"].value = "nominal"
+        assert w.calibration == Calibration.nominal()
+        assert w._w["slope"].disabled and w._w["density"].disabled
+        other = MaterialWidget(prism(), ct(), view_size=(80, 60))
+        try:
+            other.set_params(**w.get_params())
+            assert other.get_params() == w.get_params()
+        finally:
+            other.close()
+    finally:
+        w.close()
+
+
+@pytest.mark.parametrize("key, value", [
+    ("calibration", "guess"), ("slope", 0.0), ("slope", "x"), ("intercept", float("nan")), ("density", "wet"),
+    ("phantom", [[1, 2, 3, 4, 0.5]]), ("phantom", [[1, 2, 3, -4, 0.5], [1, 2, 3, 4, 1.0]]), ("law", "wolff"),
+    ("method", "median"), ("n_bins", -1), ("n_bins", 2.5), ("axis", "w"), ("strain", 0.0), ("strain", 0.9),
+    ("slab_mm", 0.0), ("supports", "glued"), ("color_by", "stress"), ("clip_position", -0.1),
+])
+def test_bad_parameters_name_the_parameter(shared, key, value):
+    before = shared.get_params()
+    with pytest.raises(ParameterError, match=key):
+        shared.set_params(**{"n_bins" if key != "n_bins" else "strain": 3 if key != "n_bins" else 0.01,
+                             key: value})
+    assert shared.get_params() == before
+
+
+def test_phantom_calibration_needs_and_fits_the_inserts(shared):
+    with pytest.raises(ParameterError, match="phantom"):
+        shared.set_params(calibration="phantom")
+    with pytest.raises(ParameterError, match="unknown parameter"):
+        shared.set_params(lawname="x")
+    # two inserts of the CT (HU 200 + 60 x): at x = 5 mm (500 HU) and x = 15 mm (1100 HU)
+    rows = [[5.0, 12.0, 12.0, 0.6, 0.4], [15.0, 12.0, 12.0, 0.6, 1.0]]
+    w = MaterialWidget(prism(), ct(), calibration="phantom", phantom=rows, density="apparent", view_size=(80, 60))
+    try:
+        cal = w.calibration
+        assert cal.slope == pytest.approx(0.001) and cal.intercept == pytest.approx(-0.1)
+        assert cal.r2 == pytest.approx(1.0)
+        hu = np.asarray(w.result.cell_data["HU"])
+        np.testing.assert_allclose(w.result.cell_data["density"], 0.001 * hu - 0.1, atol=1e-6)
+        assert w.get_params()["phantom"] == rows
+        assert "r^2 1.0000" in w._w_readout.value
+        w._w["phantom"].value = "5 12 12 0.6 0.5\n15 12 12 0.6 1.1"  # typed in the box
+        assert w.get_params()["phantom"] == [[5, 12, 12, 0.6, 0.5], [15, 12, 12, 0.6, 1.1]]
+        assert w.calibration.intercept == pytest.approx(0.0)
+        w._w["phantom"].value = "5 12 12"  # not enough numbers: shown, the last good inserts kept
+        assert "phantom" in w._w_error.value and w.get_params()["phantom"][0] == [5, 12, 12, 0.6, 0.5]
+    finally:
+        w.close()
+
+
+def test_colouring_and_cut_change_the_view():
+    w = MaterialWidget(prism(), ct(), clip_mode="crinkle", clip_axis="x", view_size=VIEW)
+    try:
+        a = w.preview_png()
+        assert "E (MPa)" in w._scene.plotter.scalar_bars
+        w.set_params(color_by="HU")
+        assert changed(a, w.preview_png()) > 0.02 and list(w._scene.plotter.scalar_bars.keys()) == ["HU"]
+        w.set_params(color_by="density")
+        assert changed(a, w.preview_png()) > 0.02
+        w.set_params(color_by="E", calibration="linear", slope=0.0002)  # E 12x lower, on the same colour scale
+        assert changed(a, w.preview_png()) > 0.02
+        w.set_params(calibration="nominal")
+        assert changed(a, w.preview_png()) < 0.003
+        w.set_params(clip_position=0.2)
+        assert changed(a, w.preview_png()) > 0.01
+        w.set_params(color_by="von_mises", clip_position=0.5)  # no test yet: E, with a note
+        assert changed(a, w.preview_png()) < 0.003 and "compression test" in w._w_status.value
+        assert w.histogram_png()[:4] == b"\x89PNG"
+    finally:
+        w.close()
+
+
+def test_compression_test_runs_calculix_and_shows_von_mises():
+    hu = 1000
+    w = MaterialWidget(prism(), ct(hu), strain=0.001, slab_mm=0.5, view_size=VIEW)
+    try:
+        e_view = w.preview_png()
+        seen = []
+        w.observe(seen.append)
+        w.run(blocking=True)
+        res = w.fe_result
+        rho = float(convert_density(Calibration.nominal()(hu), "qct", "apparent"))
+        E = float(LAWS["morgan2003_vertebra"](rho))
+        np.testing.assert_allclose(w.result.cell_data["E"], E, rtol=1e-9)
+        # a prism between frictionless plates: k = E A / L, exactly for linear tetrahedra
+        assert res.stiffness_N_per_mm == pytest.approx(E * 8.0 * 8.0 / 16.0, rel=1e-3)
+        assert res.displacement_mm == pytest.approx(0.016)
+        assert np.nanmedian(res.mesh.point_data["von_mises"]) == pytest.approx(E * 0.001, rel=1e-3)
+        assert w.state == "done" and not w.fe_stale and w.get_params()["color_by"] == "von_mises"
+        assert list(w._scene.plotter.scalar_bars.keys()) == ["von Mises (MPa)"]
+        assert changed(e_view, w.preview_png()) > 0.02
+        assert "N/mm" in w._w_stiffness.value and w._w_progress.value == 1.0
+        names = [c["name"] for c in seen]
+        assert names[:2] == ["state", "state"] and "fe_result" in names and names[-1] == "params"
+        w.set_params(strain=0.002)
+        assert w.fe_stale and "run again" in w._w_stiffness.value
+        w._w_run.click()  # the button: in the background
+        assert w.wait(60) and not w.fe_stale
+        assert w.fe_result.displacement_mm == pytest.approx(0.032)
+        assert "image/png" in w._repr_mimebundle_()
+    finally:
+        w.close()
+
+
+def test_errors_are_shown_not_raised(monkeypatch):
+    outside = prism().translate((40.0, 0.0, 0.0), inplace=False)  # not inside the CT
+    w = MaterialWidget(outside, ct(), view_size=(80, 60))
+    try:
+        assert "outside the CT" in w._w_error.value
+        with pytest.raises(InputError, match="outside the CT"):
+            w.result  # noqa: B018
+    finally:
+        w.close()
+    monkeypatch.setenv("CTKIT_CCX", "/nonexistent/ccx")
+    w = MaterialWidget(prism(), ct(), view_size=(80, 60))
+    try:
+        w._w_run.click()
+        assert w.wait(60)
+        assert w.state == "failed" and "ccx" in w._w_error.value.lower()
+        with pytest.raises(CTKitError):
+            w.run(blocking=True)
+    finally:
+        w.close()

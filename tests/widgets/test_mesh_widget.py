@@ -1,0 +1,286 @@
+"""MeshWidget: parameters, fTetWild runs with progress and cancel, the quality table, the cut view, highlights."""
+
+import io
+
+import numpy as np
+import pytest
+import pyvista
+
+from ctkit.errors import InputError, ParameterError
+from ctkit.mesh import check_mesh, meshing_info, orient_elements
+from widgets.mesh import Cutter, MeshWidget
+
+pyvista.OFF_SCREEN = True
+
+VIEW = (220, 180)
+
+
+def ball():
+    return pyvista.Icosphere(radius=10.0, nsub=3)  # 20 mm across, ~1.3k triangles
+
+
+def block():
+    """Positively oriented tetrahedra filling a 10 x 10 x 10 mm box, two parts split at x = 5 mm."""
+    grid, _ = orient_elements(pyvista.ImageData(dimensions=(6, 6, 6), spacing=(2.0, 2.0, 2.0)).to_tetrahedra())
+    grid.cell_data["part"] = (grid.cell_centers().points[:, 0] > 5.0).astype(np.int32)
+    grid.field_data["part_names"] = np.array(["left", "right"])
+    return grid
+
+
+def block_with_bad_elements():
+    """``block()`` with a sliver (a warning: shape factor ~3e-5) and an inverted tetrahedron (an error)
+    in front of it (towards -y, where the camera is)."""
+    grid = block()
+    pts = np.asarray(grid.points)
+    cells = grid.cells_dict[pyvista.CellType.TETRA]
+    sliver = np.array([[4, -3, 4], [6, -3, 4], [4, -3, 6], [6, -3 + 1e-5, 6]], float)
+    inverted = np.array([[4, -3, 8], [6, -3, 8], [4, -1, 8], [4, -3, 10]], float)
+    n = len(pts)
+    cells = np.vstack([cells, [[n, n + 2, n + 1, n + 3]], [[n + 4, n + 6, n + 5, n + 7]]])
+    out = pyvista.UnstructuredGrid({pyvista.CellType.TETRA: cells}, np.vstack([pts, sliver, inverted]))
+    out.cell_data["part"] = np.r_[np.asarray(grid.cell_data["part"]), 0, 0].astype(np.int32)
+    out.field_data["part_names"] = np.array(["left", "right"])
+    return out
+
+
+def pixels(png: bytes) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
+
+
+def changed(a: bytes, b: bytes) -> float:
+    pa, pb = pixels(a), pixels(b)
+    assert pa.shape == pb.shape
+    return float((np.abs(pa - pb).max(axis=2) > 24).mean())
+
+
+def orange(png: bytes) -> float:
+    p = pixels(png)
+    return float(((p[..., 0] > 150) & (p[..., 0] - p[..., 2] > 120) & (p[..., 1] > 60) & (p[..., 1] < 200)).mean())
+
+
+def red(png: bytes) -> float:
+    p = pixels(png)
+    return float(((p[..., 0] > 120) & (p[..., 1] < 70) & (p[..., 2] < 70)).mean())
+
+
+@pytest.fixture
+def shown():
+    w = MeshWidget(mesh=block(), view_size=VIEW)
+    yield w
+    w.close()
+
+
+@pytest.fixture(scope="module")
+def shared():
+    w = MeshWidget(mesh=block(), view_size=(80, 60))
+    yield w
+    w.close()
+
+
+def test_params_round_trip_and_observers():
+    w = MeshWidget(ball(), view_size=VIEW)
+    try:
+        assert w.state == "idle" and w.stale and w._result is None  # no fTetWild in the constructor
+        assert w.get_params() == {"size_mode": "edge_length", "edge_length": None, "target_elements": 30000,
+                                  "quality": "fast", "epsilon": None, "clip_axis": "x", "clip_position": 0.5,
+                                  "clip_mode": "crinkle", "clip_invert": False, "color_by": "part", "opacity": 1.0}
+        seen = []
+        w.observe(seen.append)
+        new = {"size_mode": "target_elements", "edge_length": 2.5, "target_elements": 5000, "quality": "default",
+               "epsilon": 0.1, "clip_axis": "z", "clip_position": 0.25, "clip_mode": "exact", "clip_invert": True,
+               "color_by": "min_dihedral", "opacity": 0.5}
+        w.set_params(**new)
+        assert w.get_params() == new
+        assert len(seen) == 1 and seen[0]["name"] == "params" and seen[0]["new"] == new
+        assert seen[0]["old"]["quality"] == "fast"
+        assert w.tetrahedralize_kwargs() == {"quality": "default", "epsilon": 0.1, "target_elements": 5000,
+                                             "conformal": True, "check_input": True, "num_threads": None}
+        w._w["clip_position"].value = 0.75  # as the browser sets it
+        assert seen[-1]["old"]["clip_position"] == 0.25 and seen[-1]["new"]["clip_position"] == 0.75
+        w._w["epsilon"].value = 0.0  # 0 in the control: the preset's
+        assert w.get_params()["epsilon"] is None and seen[-1]["old"]["epsilon"] == 0.1
+        w.set_params(clip_axis="z")  # no change, no event
+        assert len(seen) == 3
+        other = MeshWidget(ball(), view_size=(80, 60))
+        try:
+            other.set_params(**w.get_params())
+            assert other.get_params() == w.get_params()
+        finally:
+            other.close()
+    finally:
+        w.close()
+
+
+@pytest.mark.parametrize("key, value", [
+    ("edge_length", -1.0), ("edge_length", "big"), ("epsilon", 0.0), ("target_elements", 5),
+    ("target_elements", 1.5), ("quality", "best"), ("size_mode", "volume"), ("clip_axis", "w"),
+    ("clip_position", 1.5), ("clip_mode", "slice"), ("clip_invert", "yes"), ("color_by", "E"), ("opacity", 0.0),
+])
+def test_bad_parameters_name_the_parameter(shared, key, value):
+    before = shared.get_params()
+    with pytest.raises(ParameterError, match=key):
+        shared.set_params(**{"clip_position" if key != "clip_position" else "opacity": 0.1, key: value})
+    assert shared.get_params() == before  # checked before anything changes
+
+
+def test_unknown_parameter_and_inputs():
+    w = MeshWidget(mesh=block(), view_size=(80, 60))
+    try:
+        with pytest.raises(ParameterError, match="edge_mm"):
+            w.set_params(edge_mm=2.0)
+        with pytest.raises(ParameterError, match="mesh only"):
+            w.run()
+    finally:
+        w.close()
+    with pytest.raises(ParameterError, match="surface_or_parts"):
+        MeshWidget()
+    with pytest.raises(ParameterError, match="surface_or_parts"):
+        MeshWidget(np.zeros((3, 3)))
+
+
+def test_run_gives_mesh_quality_table_and_histograms():
+    w = MeshWidget(ball(), edge_length=4.0, epsilon=0.2, view_size=VIEW)
+    try:
+        before = w.preview_png()
+        seen = []
+        w.observe(seen.append)
+        w.run(blocking=True)
+        assert w.state == "done" and not w.stale
+        mesh, report = w.result, w.report
+        assert mesh.n_cells > 200 and report.n_elements == mesh.n_cells and report.n_errors == 0
+        info = meshing_info(mesh)
+        assert info["edge_length_mm"] == pytest.approx(4.0) and info["epsilon_mm"] == pytest.approx(0.2)
+        assert list(mesh.cell_data) == ["part"]  # the metrics shown are not written into the result
+        table = w._w_table.value
+        assert "<table" in table and "part1" in table and f"<td>{mesh.n_cells}</td>" in table
+        assert w.histograms_png()[:4] == b"\x89PNG" and w._w_hist.value == w.histograms_png()
+        fractions = [f for f, _ in w.progress_log]
+        assert fractions[-1] == 1.0 and fractions == sorted(fractions) and len(fractions) > 3
+        assert w._w_progress.value == 1.0
+        states = [(c["old"], c["new"]) for c in seen if c["name"] == "state"]
+        assert states == [("idle", "running"), ("running", "done")]
+        assert [c["new"] for c in seen if c["name"] == "result"] == [mesh.n_cells]
+        assert f"{mesh.n_cells:,} elements" in w._w_status.value
+        assert changed(before, w.preview_png()) > 0.02  # the cut mesh replaced the input surface
+        w.set_params(edge_length=3.0)
+        assert w.stale and "press Run" in w._w_status.value
+        bundle = w._repr_mimebundle_()
+        assert "image/png" in bundle and "MeshWidget" in bundle["text/plain"]
+    finally:
+        w.close()
+
+
+def test_button_runs_in_the_background_and_cancel_stops_it():
+    w = MeshWidget(ball(), edge_length=4.0, view_size=VIEW)
+    try:
+        w._w_run.click()
+        assert w.wait(60)
+        assert w.state == "done"
+        first = w.result
+        w.set_params(epsilon=0.05)  # a longer run
+        w._w_run.click()
+        w._w_cancel.click()
+        assert w.wait(60)
+        assert w.state == "cancelled" and w._result is first and w.stale
+        assert "cancelled" in w._w_status.value and w._w_error.value == ""
+    finally:
+        w.close()
+
+
+def test_ctkit_errors_are_shown_not_raised_from_the_button():
+    w = MeshWidget(ball(), edge_length=50.0, view_size=VIEW)  # longer than the 20 mm ball
+    try:
+        w._w_run.click()
+        assert w.wait(60)
+        assert w.state == "failed" and "edge_length" in w._w_error.value
+        with pytest.raises(ParameterError, match="edge_length"):
+            w.run(blocking=True)  # from code it is raised too
+    finally:
+        w.close()
+    open_surface = ball().clip(normal="z", origin=(0, 0, 5.0))  # a hole at the top
+    w = MeshWidget(open_surface, edge_length=4.0, view_size=VIEW)
+    try:
+        w._w_run.click()
+        assert w.wait(60)
+        assert w.state == "failed" and "not closed" in w._w_error.value
+        with pytest.raises(InputError):
+            w.result  # noqa: B018
+    finally:
+        w.close()
+
+
+def test_cut_position_axis_mode_and_colouring_change_the_view(shown):
+    cutter = Cutter(shown._display["grid"])
+    a = shown.preview_png()
+    x = np.asarray(shown.result.points)[shown.result.cells_dict[pyvista.CellType.TETRA], 0]
+    assert shown.last_update["n_cells_shown"] == int((x.min(axis=1) <= cutter.position_mm("x", 0.5)).sum())
+    shown.set_params(clip_position=0.9)
+    b = shown.preview_png()
+    assert changed(a, b) > 0.01
+    shown.set_params(clip_position=0.5, clip_mode="exact")
+    assert changed(a, shown.preview_png()) > 0.002  # the cut face runs through the elements
+    shown.set_params(clip_mode="crinkle", clip_axis="z")
+    assert changed(a, shown.preview_png()) > 0.01
+    shown.set_params(clip_axis="x", color_by="scaled_jacobian")
+    assert changed(a, shown.preview_png()) > 0.02
+    assert "scaled Jacobian" in shown._scene.plotter.scalar_bars
+    shown.set_params(color_by="part")
+    assert not shown._scene.plotter.scalar_bars
+    assert changed(a, shown.preview_png()) < 0.003  # back where it started
+    shown.set_params(clip_mode="off")
+    assert shown.last_update["n_cells_shown"] == shown.result.n_cells
+
+
+def test_flagged_elements_are_highlighted():
+    bad = block_with_bad_elements()
+    report = check_mesh(bad)
+    assert report.warning_ids.tolist() == [bad.n_cells - 2] and report.error_ids.tolist() == [bad.n_cells - 1]
+    w = MeshWidget(mesh=bad, clip_mode="off", view_size=VIEW)
+    clean = MeshWidget(mesh=block(), clip_mode="off", view_size=VIEW)
+    try:
+        assert w.state == "done" and not w.stale
+        assert w.highlighted["warnings"].tolist() == report.warning_ids.tolist()
+        assert w.highlighted["errors"].tolist() == report.error_ids.tolist()
+        assert "1 warnings" in w._w_legend.value and "1 errors" in w._w_legend.value
+        png = w.preview_png()
+        assert orange(png) > 0.002 and red(png) > 0.002
+        assert orange(clean.preview_png()) == 0.0 and red(clean.preview_png()) == 0.0
+        w.set_params(clip_mode="crinkle", clip_position=0.0)  # almost all cut away: the flagged ones stay
+        png = w.preview_png()
+        assert orange(png) > 0.002 and red(png) > 0.002
+    finally:
+        w.close()
+        clean.close()
+
+
+def test_a_background_run_renders_on_the_kernel_loop():
+    import asyncio
+    import threading
+
+    async def main():
+        w = MeshWidget(ball(), edge_length=4.0, view_size=VIEW)
+        before = w.preview_png()
+        renders = []
+        original = w._view_job
+
+        def job():
+            renders.append(threading.current_thread() is threading.main_thread())
+            original()
+
+        w._view_job = job
+        w._w_run.click()
+        for _ in range(600):  # up to 60 s
+            await asyncio.sleep(0.1)
+            if w.state != "running" and renders:
+                break
+        return w, before, renders
+
+    w, before, renders = asyncio.run(main())
+    try:
+        assert w.state == "done" and renders and all(renders)  # rendered on the main thread, by its loop
+        assert w._scene.runner.stats["dispatched"] >= 1
+        assert changed(before, w.preview_png()) > 0.02
+    finally:
+        w.close()

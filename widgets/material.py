@@ -1,0 +1,866 @@
+"""MaterialWidget: CT-based elastic moduli per element (calibration, law, binning) with the E
+histogram and the mesh coloured by E, and a CalculiX compression test showing von Mises stress."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import logging
+import math
+import re
+import textwrap
+import threading
+import time
+import warnings
+from functools import partial
+
+import numpy as np
+
+from ctkit.errors import CTKitError, CTKitWarning, ParameterError
+from ctkit.fe import compression_test
+from ctkit.material import DENSITY_KINDS, LAWS, Calibration, law as get_law, map_material
+
+from ._deps import require_ipywidgets
+from ._quiet import QuietControls
+from ._scene import Scene
+from .edit import _close_all
+from .mesh import (
+    CLIP_KEYS,
+    CutControls,
+    Cutter,
+    _choice,
+    _figure_png,
+    _number,
+    _unknown,
+    _whole,
+    add_colour_bar,
+    aim_camera,
+    check_clip,
+)
+
+__all__ = ["MaterialWidget", "CALIBRATIONS", "METHODS", "SUPPORTS", "COLOR_BY"]
+
+log = logging.getLogger(__name__)
+
+#: HU -> density: ctkit's nominal 1 g/cm^3 per 1000 HU, a line (slope, intercept), or a fit to phantom inserts.
+CALIBRATIONS = ("nominal", "linear", "phantom")
+#: How an element's modulus is formed (:func:`ctkit.material.map_material`).
+METHODS = ("E-integral", "HU-mean", "density-mean")
+#: Plates of the compression test (:func:`ctkit.fe.compression_test`).
+SUPPORTS = ("frictionless", "fixed")
+#: Colourings of the 3-D view; ``"von_mises"`` needs a compression test for the current parameters.
+COLOR_BY = ("E", "density", "HU", "von_mises")
+
+#: Colour-bar title, colour map and whether the scale is logarithmic, per colouring.
+_SCALARS = {
+    "E": ("E (MPa)", "viridis", True),
+    "density": ("density (g/cm^3)", "cividis", False),
+    "HU": ("HU", "bone", False),
+    "von_mises": ("von Mises (MPa)", "inferno", False),
+}
+_FE_KEYS = ("axis", "strain", "slab_mm", "supports")
+_VIEW_KEYS = CLIP_KEYS + ("color_by",)
+_DEFAULTS = {"calibration": "nominal", "slope": 0.001, "intercept": 0.0, "density": "qct", "phantom": None,
+             "law": "morgan2003_vertebra", "method": "E-integral", "n_bins": 0, "axis": "z", "strain": 0.001,
+             "slab_mm": 1.0, "supports": "frictionless", "color_by": "E", "clip_axis": "y", "clip_position": 0.5,
+             "clip_mode": "crinkle", "clip_invert": False}
+
+
+def _phantom_rows(value) -> list | None:
+    """Validated phantom inserts: rows [x, y, z, radius_mm, density] (mm, g/cm^3), at least two."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        value = [[float(t) for t in re.split(r"[,\s;]+", line.strip()) if t]
+                 for line in value.strip().splitlines() if line.strip()] if value.strip() else []
+    try:
+        rows = [[float(v) for v in row] for row in value]
+    except (TypeError, ValueError):
+        raise ParameterError("phantom must be rows [x, y, z, radius_mm, density] (mm, g/cm^3), one per insert, "
+                             f"got {value!r}") from None
+    if len(rows) < 2 or any(len(r) != 5 for r in rows):
+        raise ParameterError("phantom needs at least two inserts, each [x, y, z, radius_mm, density] "
+                             f"(5 numbers), got {value!r}")
+    if not all(math.isfinite(v) for r in rows for v in r) or any(r[3] <= 0 for r in rows):
+        raise ParameterError(f"phantom: every number must be finite and every radius_mm > 0, got {value!r}")
+    return rows
+
+
+def _phantom_text(rows) -> str:
+    return "\n".join(" ".join(f"{v:g}" for v in r) for r in rows or [])
+
+
+class MaterialWidget(QuietControls):
+    """Map CT intensity to an elastic modulus per element and compress the model in CalculiX.
+
+    Wraps :func:`ctkit.material.map_material` (HU -> density calibration,
+    density -> modulus law of :data:`ctkit.material.LAWS`, optional binning
+    into materials with :func:`ctkit.material.bin_moduli`) and
+    :func:`ctkit.fe.compression_test`. The moduli follow the controls at once:
+    the E histogram (log axis), the figures of the mapping and the mesh
+    coloured by E (or density, HU) in a 3-D cut view. "Run compression test"
+    solves the model between two plates in a background thread with a
+    progress bar; the view then shows the von Mises stress with its colour
+    bar, and the stiffness is read out.
+
+    Parameters
+    ----------
+    mesh : pyvista.UnstructuredGrid
+        Tetrahedra in the CT's world frame (mm), e.g. from :func:`ctkit.mesh.tetrahedralize`.
+    ct_image : SimpleITK.Image
+        The CT in HU the mesh was made from.
+    calibration : {"nominal", "linear", "phantom"}
+        :meth:`~ctkit.material.Calibration.nominal`, the line ``slope`` /
+        ``intercept`` / ``density``, or a fit to the ``phantom`` inserts
+        (:meth:`~ctkit.material.Calibration.from_phantom`, giving ``density``).
+    slope, intercept : float
+        Linear calibration, g/cm^3 per HU and g/cm^3 at 0 HU.
+    density : {"qct", "ash", "apparent"}
+        Density definition of the linear or phantom calibration.
+    phantom : list of [x, y, z, radius_mm, density], optional
+        Calibration inserts: a sphere (mm) in the CT per insert and its
+        density (g/cm^3); at least two.
+    law : str
+        A preset of :data:`ctkit.material.LAWS`.
+    method : {"E-integral", "HU-mean", "density-mean"}
+    n_bins : int
+        Group the moduli into this many materials (0: one modulus per element).
+    n_samples : int, optional
+        Points per element for :func:`~ctkit.material.map_material` (default its own).
+    axis : {"x", "y", "z"}
+        Compression axis.
+    strain : float
+        Prescribed shortening as a fraction of the model's length along ``axis``, in (0, 0.5].
+    slab_mm : float
+        Thickness of the node slabs the plates hold.
+    supports : {"frictionless", "fixed"}
+    color_by : {"E", "density", "HU", "von_mises"}
+        Colouring of the 3-D view (von Mises once a test for the current parameters ran).
+    clip_axis, clip_position, clip_mode, clip_invert
+        The cut plane, as in :class:`widgets.mesh.MeshWidget`.
+    e_range : (float, float)
+        Range of the E colour scale in MPa (log scale), the same for every law so that views compare.
+    threads, timeout
+        Passed to :func:`ctkit.fe.compression_test`.
+    view_size : (int, int)
+        Size of the 3-D view in pixels.
+
+    Attributes
+    ----------
+    widget : ipywidgets.VBox
+        The controls and views.
+    last_update : dict
+        Timings (s) of the latest update: ``map_s`` (0 when reused), ``render_s``, ``update_s``.
+
+    Notes
+    -----
+    The widget does not display itself: put it last in a cell. Mapping and
+    3-D updates run on the kernel's main thread (see :mod:`widgets._scene`),
+    the latest state only; while the solver runs they wait for it. Warnings
+    of the mapping (moduli clamped to the law's floor) and errors of ctkit
+    (elements outside the CT, ccx missing or failing) are shown in the
+    widget, not raised from a control; :meth:`run` with ``blocking=True``
+    raises the errors too.
+
+    Examples
+    --------
+    >>> import numpy as np, pyvista as pv
+    >>> from ctkit.convert import array_to_image
+    >>> from widgets.material import MaterialWidget
+    >>> ct = array_to_image(np.full((12, 12, 12), 1000, np.int16), spacing=(1.0, 1.0, 1.0))
+    >>> block = pv.ImageData(dimensions=(4, 4, 4), spacing=(3, 3, 3), origin=(1, 1, 1)).to_tetrahedra()
+    >>> w = MaterialWidget(block, ct, law="morgan2003_vertebra")
+    >>> round(float(w.result.cell_data["HU"].mean()))
+    1000
+    >>> w.set_params(n_bins=2)
+    >>> w.get_params()["n_bins"]
+    2
+    >>> w.close()
+    """
+
+    def __init__(self, mesh, ct_image, *, calibration: str = "nominal", slope: float = 0.001,
+                 intercept: float = 0.0, density: str = "qct", phantom=None, law: str = "morgan2003_vertebra",
+                 method: str = "E-integral", n_bins: int = 0, n_samples: int | None = None, axis: str = "z",
+                 strain: float = 0.001, slab_mm: float = 1.0, supports: str = "frictionless",
+                 color_by: str = "E", clip_axis: str = "y", clip_position: float = 0.5, clip_mode: str = "crinkle",
+                 clip_invert: bool = False, e_range=(10.0, 30000.0), threads: int | None = None,
+                 timeout: float | None = 600.0, view_size=(480, 400)):
+        ipw = require_ipywidgets()
+        import pyvista as pv
+        import SimpleITK as sitk
+
+        if not isinstance(mesh, pv.UnstructuredGrid) or mesh.n_cells == 0:
+            raise ParameterError(f"mesh must be a non-empty pyvista.UnstructuredGrid of tetrahedra, "
+                                 f"got {type(mesh).__name__}")
+        if not isinstance(ct_image, sitk.Image):
+            raise ParameterError(f"ct_image must be the CT as a SimpleITK.Image (HU), got {type(ct_image).__name__}")
+        lo_e, hi_e = (_number(v, "e_range", lo=0.0, lo_open=True, unit=" MPa") for v in e_range)
+        if not hi_e > lo_e:
+            raise ParameterError(f"e_range must be (low, high) MPa with low < high, got {e_range!r}")
+        if n_samples is not None:
+            n_samples = _whole(n_samples, "n_samples", 1, 512)
+        self.mesh = mesh
+        self.ct = ct_image
+        self.n_samples = n_samples
+        self.threads = threads
+        self.timeout = timeout
+        self._lock = threading.RLock()
+        self._tls = threading.local()
+        self._observers: list = []
+        self._params = dict(_DEFAULTS)
+        self._materials: dict = {}  # material key -> (mapped mesh, calibration, warning text); a few kept
+        self._phantom_fits: dict = {}
+        self._shown_key = None
+        self._fe = None
+        self._fe_key = None
+        self._fe_cutter = None
+        self._cutters: dict = {}
+        self._state = "idle"
+        self._error = ""
+        self._warning = ""
+        self._thread: threading.Thread | None = None
+        self._ticker_stop = threading.Event()
+        self._view_pending = False
+        self._pending_job = None
+        self._framed = None
+        self._bar = None
+        self._closed = False
+        self._run_t0 = 0.0
+        self.last_update: dict = {}
+        self.last_run: dict = {}
+
+        st = {"description_width": "110px"}
+        wide = ipw.Layout(width="300px")
+        self._w = {
+            "calibration": ipw.ToggleButtons(options=CALIBRATIONS, value="nominal", description="calibration",
+                                             style=st),
+            "slope": ipw.BoundedFloatText(value=0.001, min=1e-9, max=1.0, step=1e-4, description="slope (g/cm³/HU)",
+                                          style=st, layout=wide),
+            "intercept": ipw.FloatText(value=0.0, step=0.01, description="intercept (g/cm³)", style=st, layout=wide),
+            "density": ipw.Dropdown(options=DENSITY_KINDS, value="qct", description="density", style=st,
+                                    layout=wide),
+            "phantom": ipw.Textarea(value="", placeholder="one insert per line: x y z radius_mm density",
+                                    description="inserts", style=st, layout=ipw.Layout(width="300px", height="64px"),
+                                    continuous_update=False),
+            "law": ipw.Dropdown(options=list(LAWS), value="morgan2003_vertebra", description="law", style=st,
+                                layout=wide),
+            "method": ipw.Dropdown(options=METHODS, value="E-integral", description="element E", style=st,
+                                   layout=wide),
+            "n_bins": ipw.BoundedIntText(value=0, min=0, max=10000, description="materials (0: all)", style=st,
+                                         layout=wide),
+            "axis": ipw.ToggleButtons(options=("x", "y", "z"), value="z", description="load axis", style=st),
+            "strain": ipw.BoundedFloatText(value=0.001, min=1e-6, max=0.5, step=0.001, description="strain",
+                                           style=st, layout=wide),
+            "slab_mm": ipw.BoundedFloatText(value=1.0, min=1e-3, max=1e4, step=0.1, description="plate slab (mm)",
+                                            style=st, layout=wide),
+            "supports": ipw.ToggleButtons(options=SUPPORTS, value="frictionless", description="plates", style=st),
+            "color_by": ipw.Dropdown(options=COLOR_BY, value="E", description="colour", style=st, layout=wide),
+        }
+        self._w["calibration"].style.button_width = "72px"
+        self._w["axis"].style.button_width = "40px"
+        self._w["supports"].style.button_width = "90px"
+        self._cut = CutControls(prefix="material", style=st)
+        self._w.update(self._cut.controls)
+        for key, w in self._w.items():
+            if not key.startswith("clip_"):
+                w.add_class(f"ctkit-material-{key.replace('_', '-')}")
+            w.observe(partial(self._on_control, key), names="value")
+        self._w_run = ipw.Button(description="Run compression test", icon="play", button_style="success",
+                                 layout=ipw.Layout(width="200px"))
+        self._w_run.add_class("ctkit-material-run")
+        self._w_progress = ipw.FloatProgress(value=0.0, min=0.0, max=1.0, layout=ipw.Layout(width="180px"))
+        self._w_progress.add_class("ctkit-material-progress")
+        self._w_status = ipw.HTML()
+        self._w_status.add_class("ctkit-material-status")
+        self._w_error = ipw.HTML()
+        self._w_error.add_class("ctkit-material-error")
+        self._w_readout = ipw.HTML()
+        self._w_readout.add_class("ctkit-material-readout")
+        self._w_stiffness = ipw.HTML()
+        self._w_stiffness.add_class("ctkit-material-stiffness")
+        self._w_hist = ipw.Image(format="png")
+        self._w_hist.add_class("ctkit-material-histogram")
+        self._w_run.on_click(lambda _: self._guarded(self.run))
+
+        styles = {}
+        for name, (_, cmap, logs) in _SCALARS.items():
+            styles[name] = {"scalars": name, "cmap": cmap, "show_scalar_bar": False, "log_scale": logs,
+                            "clim": (lo_e, hi_e) if name == "E" else (0.0, 1.0)}
+        styles["density"]["clim"] = (0.0, 2.5)
+        styles["HU"]["clim"] = (-200.0, 2000.0)
+        self._scene = Scene(window_size=view_size, styles=styles, css_class="ctkit-3d-view")
+        self._scene.on_error = self._show_error
+
+        mat_box = ipw.VBox([self._w["calibration"], self._w["slope"], self._w["intercept"], self._w["density"],
+                            self._w["phantom"], self._w["law"], self._w["method"], self._w["n_bins"]])
+        fe_box = ipw.VBox([self._w["axis"], self._w["strain"], self._w["slab_mm"], self._w["supports"],
+                           ipw.HBox([self._w_run, self._w_progress]), self._w_stiffness])
+        view_box = ipw.VBox([self._w["color_by"], self._cut.box])
+        side = ipw.VBox([mat_box, fe_box, self._w_status, self._w_error])
+        self.widget = ipw.VBox([ipw.HBox([ipw.VBox([self._scene.widget, view_box]), side]),
+                                ipw.HBox([self._w_hist, self._w_readout])])
+        self.widget.add_class("ctkit-material")
+
+        self.set_params(calibration=calibration, slope=slope, intercept=intercept, density=density, phantom=phantom,
+                        law=law, method=method, n_bins=n_bins, axis=axis, strain=strain, slab_mm=slab_mm,
+                        supports=supports, color_by=color_by, clip_axis=clip_axis, clip_position=clip_position,
+                        clip_mode=clip_mode, clip_invert=clip_invert)
+        self._show_status()
+        self._request_update()
+
+    # -- parameters ---------------------------------------------------------------------------
+    def get_params(self) -> dict:
+        """The parameters: calibration (``calibration``, ``slope``, ``intercept``, ``density``, ``phantom``),
+        ``law``, ``method``, ``n_bins``, the test (``axis``, ``strain``, ``slab_mm``, ``supports``) and
+        the view (``color_by``, ``clip_axis``, ``clip_position``, ``clip_mode``, ``clip_invert``)."""
+        with self._lock:
+            p = dict(self._params)
+        p["phantom"] = None if p["phantom"] is None else [list(r) for r in p["phantom"]]
+        return p
+
+    def set_params(self, **params) -> None:
+        """Set any of the parameters :meth:`get_params` returns; the moduli and views follow.
+
+        Everything is checked before anything changes; called on the main
+        thread (a cell), the moduli are mapped and the view updated before
+        this returns.
+
+        Raises
+        ------
+        ctkit.errors.ParameterError
+            An unknown parameter or a bad value (the message names it), or
+            ``calibration="phantom"`` without ``phantom`` inserts.
+        """
+        _unknown(params, _DEFAULTS, "MaterialWidget")
+        new = {k: self._check(k, v) for k, v in params.items()}
+        with self._lock:
+            merged = {**self._params, **new}
+            if merged["calibration"] == "phantom" and merged["phantom"] is None:
+                raise ParameterError("calibration 'phantom' needs phantom: rows [x, y, z, radius_mm, density] "
+                                     "of the calibration inserts (at least two)")
+            old = self.get_params()
+            self._params = merged
+            with self._quiet():
+                self._sync()
+            now = self.get_params()
+        changed = {k for k in new if now[k] != old[k]}
+        if not changed:
+            return
+        self._request_update()
+        self._show_status()
+        self._notify("params", old, now)
+
+    @staticmethod
+    def _check(key, value):
+        if key in CLIP_KEYS:
+            return check_clip(key, value)
+        if key == "calibration":
+            return _choice(value, key, CALIBRATIONS)
+        if key == "slope":
+            return _number(value, key, lo=0.0, lo_open=True, unit=" g/cm^3 per HU")
+        if key == "intercept":
+            return _number(value, key, unit=" g/cm^3")
+        if key == "density":
+            return _choice(value, key, DENSITY_KINDS)
+        if key == "phantom":
+            rows = _phantom_rows(value)
+            return None if rows is None else tuple(tuple(r) for r in rows)
+        if key == "law":
+            return _choice(value, key, tuple(LAWS))
+        if key == "method":
+            return _choice(value, key, METHODS)
+        if key == "n_bins":
+            return _whole(value, key, 0, 10000)
+        if key == "axis":
+            return _choice(value, key, ("x", "y", "z"))
+        if key == "strain":
+            return _number(value, key, lo=0.0, lo_open=True, hi=0.5)
+        if key == "slab_mm":
+            return _number(value, key, lo=0.0, lo_open=True, unit=" mm")
+        if key == "supports":
+            return _choice(value, key, SUPPORTS)
+        if key == "color_by":
+            return _choice(value, key, COLOR_BY)
+        raise KeyError(key)
+
+    def observe(self, handler) -> None:
+        """Call ``handler(change)`` on changes: ``change["name"]`` is ``"params"`` (old and new parameter
+        dicts), ``"state"`` of the compression test (``"idle"``, ``"running"``, ``"done"``, ``"failed"``)
+        or ``"fe_result"`` (new: the stiffness in N/mm); ``change["owner"]`` is the widget.
+
+        Handlers may run on a widget callback thread or the solver thread.
+        """
+        self._observers.append(handler)
+
+    def unobserve(self, handler) -> None:
+        """Stop calling ``handler``."""
+        self._observers.remove(handler)
+
+    # -- results ------------------------------------------------------------------------------
+    @property
+    def calibration(self) -> Calibration:
+        """The HU -> density :class:`~ctkit.material.Calibration` of the current parameters."""
+        return self._calibration(self._params)
+
+    @property
+    def result(self):
+        """The mesh with materials (:func:`ctkit.material.map_material`'s output) for the current parameters.
+
+        ``cell_data`` ``HU``, ``density`` (g/cm^3), ``E`` (MPa), ``nu``, and with
+        ``n_bins`` also ``E_element`` and ``material``.
+        """
+        with self._lock:
+            return self._material(self._params)[0]
+
+    @property
+    def state(self) -> str:
+        """State of the compression test: ``"idle"``, ``"running"``, ``"done"`` or ``"failed"``."""
+        return self._state
+
+    @property
+    def fe_stale(self) -> bool:
+        """True when there is no compression test for the current material and test parameters."""
+        return self._fe is None or self._fe_key != self._key_fe(self._params)
+
+    @property
+    def fe_result(self):
+        """:class:`ctkit.fe.FEResult` of the compression test for the current parameters.
+
+        Waits for a running test; runs one (blocking) when there is none for
+        the current parameters.
+        """
+        self.wait()
+        if self.fe_stale:
+            self.run(blocking=True)
+        return self._fe
+
+    def run(self, *, blocking: bool = False) -> None:
+        """Run the compression test on :attr:`result` (CalculiX' ccx).
+
+        Parameters
+        ----------
+        blocking : bool
+            Solve in the calling thread and return when done (ctkit errors
+            are raised after being shown); default a background thread (see
+            :meth:`wait`).
+        """
+        with self._lock:
+            if self._state == "running":
+                return
+            p = dict(self._params)
+            key = self._key_fe(p)
+            self._error = ""
+            self._w_error.value = ""
+            self._run_t0 = time.perf_counter()
+            with self._quiet():
+                self._w_progress.value = 0.02
+                self._w_progress.bar_style = ""
+            self._set_state("running")
+        self._ticker_stop.clear()
+        threading.Thread(target=self._tick, name="ctkit-fe-progress", daemon=True).start()
+        if blocking:
+            try:
+                self._solve(p, key, raise_errors=True)
+            finally:
+                self._flush()
+        else:
+            self._thread = threading.Thread(target=self._solve, args=(p, key), name="ctkit-fe", daemon=True)
+            self._thread.start()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait for a running compression test; False on timeout. On the main thread it also
+        renders a 3-D update left waiting."""
+        t = self._thread
+        if t is not None:
+            t.join(timeout)
+            if t.is_alive():
+                return False
+        self._flush()
+        return True
+
+    def preview_png(self) -> bytes:
+        """PNG of the 3-D view as last rendered."""
+        return self._scene.png()
+
+    def histogram_png(self) -> bytes:
+        """PNG of the E histogram as last drawn."""
+        return self._w_hist.value
+
+    def png(self) -> bytes:
+        """One static picture: the 3-D view and the E histogram, with the read-outs below."""
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+        from PIL import Image
+
+        view = Image.open(io.BytesIO(self.preview_png())).convert("RGB")
+        tiles = [view]
+        if self._w_hist.value:
+            tiles.append(Image.open(io.BytesIO(self._w_hist.value)).convert("RGB"))
+        width = sum(t.width for t in tiles)
+        text = "\n".join(s for s in (self._readout_text(html_out=False), self._fe_text(html_out=False)) if s)
+        text = "\n".join(textwrap.fill(line, max(40, int(width / 7.0)), subsequent_indent="    ")
+                         for line in text.splitlines())
+        n = text.count("\n") + 1
+        fig = Figure(figsize=(width / 100, 0.16 * n + 0.2), dpi=100)
+        FigureCanvasAgg(fig)
+        fig.text(0.01, 0.5, text, va="center", fontsize=8, family="monospace")
+        below = Image.open(io.BytesIO(_figure_png(fig))).convert("RGB")
+        out = Image.new("RGB", (width, max(t.height for t in tiles) + below.height), "white")
+        x = 0
+        for t in tiles:
+            out.paste(t, (x, 0))
+            x += t.width
+        out.paste(below, (0, max(t.height for t in tiles)))
+        buf = io.BytesIO()
+        out.save(buf, format="PNG")
+        return buf.getvalue()
+
+    def close(self) -> None:
+        """Free the 3-D plotter and close the ipywidgets (a running test finishes unseen)."""
+        self.wait(5.0)
+        self._closed = True
+        self._ticker_stop.set()
+        self._scene.close()
+        _close_all(self.widget)
+
+    # -- internals: materials -------------------------------------------------------------------
+    @staticmethod
+    def _key_material(p: dict) -> tuple:
+        c = p["calibration"]
+        cal = ("nominal",) if c == "nominal" else ("linear", p["slope"], p["intercept"], p["density"]) \
+            if c == "linear" else ("phantom", p["phantom"], p["density"])
+        return cal + (p["law"], p["method"], p["n_bins"])
+
+    def _key_fe(self, p: dict) -> tuple:
+        return self._key_material(p) + tuple(p[k] for k in _FE_KEYS)
+
+    def _calibration(self, p: dict) -> Calibration:
+        c = p["calibration"]
+        if c == "nominal":
+            return Calibration.nominal()
+        if c == "linear":
+            return Calibration.linear(p["slope"], p["intercept"], p["density"])
+        key = (p["phantom"], p["density"])
+        cal = self._phantom_fits.get(key)
+        if cal is None:
+            rows = p["phantom"]
+            cal = Calibration.from_phantom(self.ct, [((r[0], r[1], r[2]), r[3]) for r in rows],
+                                           [r[4] for r in rows], density=p["density"])
+            self._phantom_fits[key] = cal
+        return cal
+
+    def _material(self, p: dict):
+        """(mapped mesh, calibration, warning text) for ``p``; the last few are kept."""
+        key = self._key_material(p)
+        hit = self._materials.get(key)
+        if hit is not None:
+            self.last_update["map_s"] = 0.0
+            return hit
+        t0 = time.perf_counter()
+        cal = self._calibration(p)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", CTKitWarning)
+            mapped = map_material(self.mesh, self.ct, calibration=cal, law=p["law"], method=p["method"],
+                                  n_samples=self.n_samples, n_bins=p["n_bins"] or None)
+        text = "; ".join(str(w.message) for w in caught if issubclass(w.category, CTKitWarning))
+        for w in caught:  # anything else goes on as it came
+            if not issubclass(w.category, CTKitWarning):
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        if len(self._materials) >= 4:
+            self._materials.pop(next(iter(self._materials)))
+        hit = self._materials[key] = (mapped, cal, text)
+        self.last_update["map_s"] = time.perf_counter() - t0
+        return hit
+
+    def _histogram(self, mapped) -> bytes:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+        from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
+
+        E = np.asarray(mapped.cell_data["E_element" if "E_element" in mapped.cell_data else "E"], float)
+        E = E[np.isfinite(E) & (E > 0)]
+        fig = Figure(figsize=(4.6, 2.6), dpi=100)
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
+        if E.size:
+            lo, hi = float(E.min()), float(E.max())
+            if hi <= lo:
+                lo, hi = lo / 1.5, hi * 1.5
+            counts, edges = np.histogram(E, bins=np.logspace(math.log10(lo), math.log10(hi), 51))
+            ax.stairs(counts, edges, fill=True, color="0.4")
+            ax.set_xscale("log")
+            ax.xaxis.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
+            ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.xaxis.set_minor_locator(NullLocator())
+            if "material_E" in mapped.field_data:
+                values = np.asarray(mapped.field_data["material_E"], float)
+                if len(values) <= 60:
+                    for v in values:
+                        ax.axvline(v, color="tab:orange", lw=0.8, alpha=0.8)
+            ax.axvline(float(np.median(E)), color="tab:red", lw=1.2)
+            ax.set_title(f"E per element: median {np.median(E):.4g} MPa (red)"
+                         + (", materials in orange" if "material_E" in mapped.field_data else ""), fontsize=8)
+        ax.set_xlabel("E (MPa)", fontsize=8)
+        ax.set_ylabel("elements", fontsize=8)
+        ax.tick_params(labelsize=7)
+        fig.subplots_adjust(left=0.14, right=0.97, bottom=0.18, top=0.88)
+        return _figure_png(fig)
+
+    def _readout_text(self, *, html_out: bool) -> str:
+        hit = self._materials.get(self._shown_key) if self._shown_key is not None else None
+        if hit is None:
+            return ""
+        mapped, cal, warn = hit
+        E = np.asarray(mapped.cell_data["E"], float)
+        law = get_law(self._params["law"])
+        lines = [f"calibration: rho_{cal.density} = {cal.slope:.5g} * HU + {cal.intercept:.4g} g/cm^3 ({cal.source}"
+                 + (f", r^2 {cal.r2:.4f}" if cal.r2 is not None else "") + ")",
+                 f"law: {law.describe()}",
+                 f"{mapped.n_cells:,} elements: E {E.min():.4g} / {np.median(E):.4g} / {E.max():.4g} MPa "
+                 f"(min / median / max)"]
+        if "material_E" in mapped.field_data:
+            lines.append(f"{len(mapped.field_data['material_E'])} materials for the solver input")
+        if warn:
+            lines.append("warning: " + warn)
+        if html_out:
+            return "<pre style='margin:0;font-size:11px;white-space:pre-wrap'>" + html.escape("\n".join(lines)) \
+                + "</pre>"
+        return "\n".join(lines)
+
+    def _fe_text(self, *, html_out: bool) -> str:
+        res = self._fe
+        if res is None:
+            return ""
+        vm = np.asarray(res.mesh.point_data["von_mises"], float)
+        text = (f"stiffness {res.stiffness_N_per_mm:,.4g} N/mm: {res.reaction_force_N:.4g} N at "
+                f"{res.displacement_mm:.4g} mm along {res.axis} ({res.settings.get('supports', '')} plates, "
+                f"{res.n_fixed} fixed / {res.n_loaded} loaded nodes); von Mises median {np.nanmedian(vm):.3g}, "
+                f"95% {np.nanpercentile(vm, 95):.3g}, max {np.nanmax(vm):.3g} MPa")
+        if self.fe_stale:
+            text += " [for earlier parameters: run again]"
+        if html_out:
+            return f"<b>{html.escape(text)}</b>"
+        return text
+
+    # -- internals: state and views ------------------------------------------------------------
+    def _sync(self) -> None:
+        p = self._params
+        for key, w in self._w.items():
+            if key in CLIP_KEYS:
+                continue
+            v = p[key]
+            w.value = _phantom_text(v) if key == "phantom" else v
+        c = p["calibration"]
+        self._w["slope"].disabled = self._w["intercept"].disabled = c != "linear"
+        self._w["density"].disabled = c == "nominal"
+        self._w["phantom"].disabled = c != "phantom"
+        self._cut.show(p, self._cutters.get("material"))
+
+    def _set_state(self, state: str) -> None:
+        old, self._state = self._state, state
+        self._w_run.disabled = state == "running"
+        self._show_status()
+        if old != state:
+            self._notify("state", old, state)
+
+    def _notify(self, name, old, new) -> None:
+        for h in list(self._observers):
+            h({"name": name, "old": old, "new": new, "owner": self})
+
+    def _guarded(self, fn) -> None:
+        try:
+            fn()
+        except CTKitError as exc:
+            self._show_error(exc)
+
+    def _show_error(self, exc) -> None:
+        self._error = str(exc)
+        self._w_error.value = f"<span style='color:#b00'>{html.escape(self._error)}</span>"
+
+    def _show_status(self) -> None:
+        if self._state == "running":
+            return
+        s = {"idle": "no compression test yet", "done": "compression test done", "failed": "compression test failed"}
+        text = s[self._state]
+        if self._fe is not None and self.fe_stale:
+            text += ": the parameters changed since; run it again"
+        self._w_status.value = text
+        self._w_stiffness.value = self._fe_text(html_out=True)
+
+    def _tick(self) -> None:
+        """Move the progress bar while ccx runs (it reports no progress): towards 95 %, then done."""
+        tau = max(0.5, self.mesh.n_cells / 20000.0)
+        while not self._ticker_stop.wait(0.2):
+            t = time.perf_counter() - self._run_t0
+            with self._lock:
+                if self._state != "running" or self._ticker_stop.is_set():
+                    return
+                with self._quiet():
+                    self._w_progress.value = 0.05 + 0.9 * (1.0 - math.exp(-t / tau))
+                self._w_status.value = f"solving with CalculiX ... {t:.1f} s"
+
+    def _solve(self, p: dict, key: tuple, *, raise_errors: bool = False) -> None:
+        try:
+            with self._lock:
+                mapped = self._material(p)[0]
+            a = "xyz".index(p["axis"])
+            length = float(np.ptp(np.asarray(mapped.points)[:, a]))
+            res = compression_test(mapped, axis=p["axis"], displacement_mm=p["strain"] * length,
+                                   slab_mm=p["slab_mm"], supports=p["supports"], threads=self.threads,
+                                   timeout=self.timeout)
+        except Exception as exc:  # noqa: BLE001 - shown; raised to a blocking caller, logged on the thread
+            self._ticker_stop.set()
+            with self._lock:
+                self._show_error(exc if isinstance(exc, CTKitError) else f"{type(exc).__name__}: {exc}")
+                self._w_progress.bar_style = "danger"
+                self._set_state("failed")
+            if raise_errors:
+                raise
+            if not isinstance(exc, CTKitError):
+                log.exception("the compression test failed")
+            return
+        self._ticker_stop.set()
+        self.last_run = {"seconds": time.perf_counter() - self._run_t0, "ccx_seconds": res.run.seconds,
+                         "n_elements": int(mapped.n_cells)}
+        with self._lock:
+            self._fe, self._fe_key = res, key
+            self._fe_cutter = None
+            old = self.get_params()
+            self._params["color_by"] = "von_mises"
+            with self._quiet():
+                self._sync()
+            self._w_progress.value = 1.0
+            self._w_progress.bar_style = "success"
+            self._set_state("done")
+        self._notify("fe_result", None, float(res.stiffness_N_per_mm))
+        if old["color_by"] != "von_mises":
+            self._notify("params", old, self.get_params())
+        self._request_update()
+
+    def _request_update(self) -> None:
+        on_main = threading.current_thread() is threading.main_thread()
+        if self._state == "running":
+            self._view_pending = True
+            return
+        if not on_main and self._scene.runner.loop is None:
+            self._pending_job = self._update_job  # no kernel loop to hand it to: rendered by wait()
+            return
+        self._view_pending = False
+        self._scene.submit(self._update_job)
+
+    def _flush(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+        if self._pending_job is not None or self._view_pending:
+            self._pending_job = None
+            self._view_pending = False
+            self._scene.submit(self._update_job)
+
+    def _cutter(self, name: str, grid) -> Cutter:
+        c = self._cutters.get(name)
+        if c is None or c.grid is not grid:
+            c = self._cutters[name] = Cutter(grid)
+        return c
+
+    def _update_job(self) -> None:
+        if self._closed:
+            return
+        if self._state == "running":
+            self._view_pending = True
+            return
+        t0 = time.perf_counter()
+        with self._lock:
+            p = dict(self._params)
+            key = self._key_material(p)
+            try:
+                mapped, _, warn = self._material(p)
+            except CTKitError as exc:
+                self._show_error(exc)
+                return
+            self._error = ""
+            self._w_error.value = ""
+            if key != self._shown_key:
+                self._w_hist.value = self._histogram(mapped)
+                self._shown_key = key
+            self._w_readout.value = self._readout_text(html_out=True)
+            self._show_status()
+            colour = p["color_by"]
+            note = ""
+            if colour == "von_mises" and self.fe_stale:
+                note = "von Mises needs a compression test for these parameters: showing E"
+                colour = "E"
+            if colour == "von_mises":
+                grid = self._fe.mesh
+                cutter = self._cutter("fe", grid)
+            else:
+                grid = mapped
+                cutter = self._cutter("material", grid)
+            with self._quiet():
+                self._cut.show(p, cutter)
+            cut = cutter.cut(p["clip_axis"], p["clip_position"], p["clip_mode"], p["clip_invert"])
+            if cut.n_cells:
+                cut.set_active_scalars(colour, preference="point" if colour == "von_mises" else "cell")
+            scene = self._scene
+            pl = scene.plotter
+            frame = (tuple(cutter.bounds), p["clip_axis"], p["clip_mode"], p["clip_invert"])
+            if frame != self._framed:
+                if self._framed is None or self._framed[0] != frame[0]:
+                    scene.set_bounds(cutter.bounds)
+                aim_camera(pl, cutter.bounds, axis=p["clip_axis"], mode=p["clip_mode"], invert=p["clip_invert"])
+                self._framed = frame
+            if colour == "von_mises":
+                vm = np.asarray(grid.point_data["von_mises"], float)
+                vm = vm[np.isfinite(vm)]
+                clim = tuple(float(v) for v in np.percentile(vm, [2, 98])) if vm.size else (0.0, 1.0)
+                if not clim[1] > clim[0]:
+                    clim = (clim[0], clim[0] + 1e-6)
+                scene.styles["von_mises"]["clim"] = clim
+                actor = scene._actors.get("von_mises")
+                if actor is not None:
+                    actor.mapper.scalar_range = clim
+            fresh = colour not in scene._actors
+            if not fresh:
+                self._colour_bar(colour)
+            scene.update({name: (cut if name == colour else None) for name in _SCALARS})
+            if fresh:
+                self._colour_bar(colour)
+                scene.render()
+            self._w_status.value += f"; {note}" if note else ""
+            if warn:
+                self._w_status.value += f"; <span style='color:#a60'>{html.escape(warn)}</span>"
+        t1 = time.perf_counter()
+        self.last_update.update(render_s=scene.last_render_s, update_s=t1 - t0, shown=colour, done=t1)
+
+    def _colour_bar(self, colour: str) -> None:
+        pl = self._scene.plotter
+        actor = self._scene._actors.get(colour)
+        title = _SCALARS[colour][0]
+        if self._bar is not None and (self._bar[0] != title or self._bar[1] is not actor):
+            pl.remove_scalar_bar(self._bar[0], render=False)
+            self._bar = None
+        if actor is not None and self._bar is None:
+            add_colour_bar(pl, title, actor, fmt="%.3g")
+            self._bar = (title, actor)
+
+    # -- callbacks (any thread) ------------------------------------------------------------------
+    def _on_control(self, key, change) -> None:
+        if self._updating:
+            return
+        value = change["new"]
+        if key == "phantom":
+            value = value if value.strip() else None
+        try:
+            self.set_params(**{key: value})
+        except CTKitError as exc:
+            with self._lock, self._quiet():
+                self._sync()
+            self._show_error(exc)
+
+    def _repr_mimebundle_(self, **kwargs):
+        bundle = self.widget._repr_mimebundle_(**kwargs) or {}
+        bundle["image/png"] = base64.b64encode(self.png()).decode("ascii")
+        p = self._params
+        stiff = f", stiffness {self._fe.stiffness_N_per_mm:.4g} N/mm" if self._fe is not None else ""
+        bundle["text/plain"] = f"MaterialWidget(law={p['law']!r}, calibration={p['calibration']!r}{stiff})"
+        return bundle

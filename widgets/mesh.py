@@ -1,0 +1,1117 @@
+"""MeshWidget: fTetWild volume meshing with progress and cancel, the element-quality table (the
+paper's Table 2), histograms of the element metrics and a 3-D cut view (its Figure 11) with the
+flagged elements highlighted.
+
+The cut-plane helpers here (:class:`Cutter`, :func:`aim_camera`, :class:`CutControls`) serve every
+widget that shows a volume mesh (also :mod:`widgets.material`).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import logging
+import math
+import textwrap
+import threading
+import time
+from functools import partial
+
+import numpy as np
+
+from ctkit.errors import CTKitError, ParameterError
+from ctkit.mesh import PRESETS, MeshingCancelled, check_mesh, part_names, tetrahedralize
+
+from ._deps import require_ipywidgets
+from ._quiet import QuietControls
+from ._scene import DEFAULT_VIEW, Scene
+from .edit import _close_all
+
+__all__ = [
+    "MeshWidget",
+    "SIZE_MODES",
+    "COLOR_BY",
+    "HIST_METRICS",
+    "CLIP_AXES",
+    "CLIP_MODES",
+    "Cutter",
+    "CutControls",
+    "aim_camera",
+    "add_colour_bar",
+    "quality_histograms_png",
+]
+
+log = logging.getLogger(__name__)
+
+#: How the element size is given: an ideal edge length (mm) or a target element count.
+SIZE_MODES = ("edge_length", "target_elements")
+#: Cell colourings of the 3-D view: the part, or one of the element metrics of the quality report.
+COLOR_BY = ("part", "scaled_jacobian", "min_dihedral", "aspect_ratio", "shape_factor")
+#: Metrics in the histogram panel, left to right.
+HIST_METRICS = ("shape_factor", "min_face_angle", "aspect_ratio", "scaled_jacobian", "min_dihedral")
+#: Axes of the cut plane.
+CLIP_AXES = ("x", "y", "z")
+#: Cut kinds: whole elements on the kept side and those the plane crosses ("crinkle", as in the
+#: paper's Figure 11), elements cut exactly at the plane ("exact"), or no cut ("off").
+CLIP_MODES = ("crinkle", "exact", "off")
+
+#: Part colours (light, so that the highlighted elements stand out).
+PART_COLOURS = ("#e3dac9", "#9ecae1", "#a1d99b", "#bcbddc", "#fdd0a2", "#c6dbef", "#d9d9d9", "#e5f5e0")
+WARNING_COLOUR = "#ff7f0e"
+ERROR_COLOUR = "#d62728"
+
+#: Colour scale of each metric colouring: colour-bar title, colour map, range (good values bright).
+METRIC_STYLES = {
+    "scaled_jacobian": ("scaled Jacobian", "viridis", (0.0, 1.0)),
+    "min_dihedral": ("min dihedral (deg)", "viridis", (0.0, 70.53)),
+    "aspect_ratio": ("aspect ratio", "viridis_r", (1.0, 5.0)),
+    "shape_factor": ("shape factor", "viridis", (0.0, 1.0)),
+}
+
+_EDGES = {"show_edges": True, "edge_color": "#4d4d4d", "line_width": 0.5}
+_MAX_MARKERS = 2000
+
+
+# =========================================================================== validation
+
+
+def _number(value, name: str, *, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+            unit: str = "") -> float:
+    """A finite number within the bounds, or a ParameterError naming ``name``."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a number{unit}, got {value!r}") from None
+    if isinstance(value, bool) or not math.isfinite(v):
+        raise ParameterError(f"{name} must be a finite number{unit}, got {value!r}")
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ParameterError(f"{name} must be {'>' if lo_open else '>='} {lo:g}{unit}, got {value!r}")
+    if hi is not None and v > hi:
+        raise ParameterError(f"{name} must be <= {hi:g}{unit}, got {value!r}")
+    return v
+
+
+def _whole(value, name: str, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer, float)) or value != int(value) \
+            or not lo <= int(value) <= hi:
+        raise ParameterError(f"{name} must be a whole number {lo}..{hi}, got {value!r}")
+    return int(value)
+
+
+def _choice(value, name: str, options) -> str:
+    if value not in options:
+        raise ParameterError(f"{name} {value!r} unknown; use one of {tuple(options)}")
+    return value
+
+
+def check_clip(key: str, value):
+    """Validated value of one of the cut-plane parameters (``clip_axis``, ``clip_position``...)."""
+    if key == "clip_axis":
+        return _choice(value, key, CLIP_AXES)
+    if key == "clip_mode":
+        return _choice(value, key, CLIP_MODES)
+    if key == "clip_position":
+        return _number(value, key, lo=0.0, hi=1.0)
+    if key == "clip_invert":
+        if not isinstance(value, (bool, np.bool_)):
+            raise ParameterError(f"clip_invert must be True or False, got {value!r}")
+        return bool(value)
+    raise KeyError(key)
+
+
+CLIP_KEYS = ("clip_axis", "clip_position", "clip_mode", "clip_invert")
+
+
+def _unknown(params, known, owner: str) -> None:
+    bad = sorted(set(params) - set(known))
+    if bad:
+        raise ParameterError(f"unknown parameter(s) {bad} of {owner}; it takes {sorted(known)}")
+
+
+# =========================================================================== cut plane
+
+
+#: For each cut axis: whether the kept half lies below the plane (its cut face looks towards
+#: +axis), the camera direction (focal point to camera) that looks at that face, and the view-up.
+_CUT_VIEWS = {
+    "x": (True, (1.0, -0.45, 0.35), (0.0, 0.0, 1.0)),
+    "y": (False, (0.35, -1.0, 0.35), (0.0, 0.0, 1.0)),
+    "z": (True, (0.3, -0.55, 1.0), (0.0, -1.0, 0.0)),
+}
+
+
+def _corners(grid) -> np.ndarray | None:
+    """(n_cells, 4) corner ids of a grid of linear or quadratic tetrahedra, else None."""
+    import pyvista as pv
+
+    cd = grid.cells_dict
+    for ct in (pv.CellType.TETRA, pv.CellType.QUADRATIC_TETRA):
+        if ct in cd and len(cd) == 1:
+            return np.asarray(cd[ct])[:, :4]
+    return None
+
+
+class Cutter:
+    """Cuts of one volume mesh by axis-aligned planes, kept whole ("crinkle") or cut exactly.
+
+    Parameters
+    ----------
+    grid : pyvista.UnstructuredGrid
+        The mesh (its cell and point data go with the cut).
+
+    Notes
+    -----
+    The per-element extent along each axis is computed once (numpy), so a
+    crinkle cut at a new position costs one ``extract_cells``: ~20 ms at 35k
+    tetrahedra. The kept half is the one whose cut face the camera of
+    :func:`aim_camera` looks at; ``invert`` keeps the other one.
+
+    Examples
+    --------
+    >>> import pyvista as pv
+    >>> grid = pv.ImageData(dimensions=(5, 5, 5)).to_tetrahedra()
+    >>> cut = Cutter(grid)
+    >>> half = cut.cut("x", 0.5, "crinkle")
+    >>> 0 < half.n_cells < grid.n_cells, cut.position_mm("x", 0.5)
+    (True, 2.0)
+    """
+
+    def __init__(self, grid):
+        self.grid = grid
+        self.bounds = np.asarray(grid.bounds, float)
+        self._cells = _corners(grid)
+        self._ranges: dict = {}
+
+    def position_mm(self, axis: str, fraction: float) -> float:
+        """World coordinate (mm) of the plane at ``fraction`` (0..1) of the mesh's extent along ``axis``."""
+        a = CLIP_AXES.index(axis)
+        lo, hi = self.bounds[2 * a], self.bounds[2 * a + 1]
+        return float(lo + fraction * (hi - lo))
+
+    def _range(self, a: int):
+        r = self._ranges.get(a)
+        if r is None:
+            c = np.asarray(self.grid.points, float)[self._cells, a]
+            r = self._ranges[a] = (c.min(axis=1), c.max(axis=1))
+        return r
+
+    def cut(self, axis: str, fraction: float, mode: str, invert: bool = False):
+        """The mesh cut by the plane at ``fraction`` along ``axis`` (``mode`` of :data:`CLIP_MODES`)."""
+        if mode == "off" or self.grid.n_cells == 0:
+            return self.grid
+        a = CLIP_AXES.index(axis)
+        below = _CUT_VIEWS[axis][0] != bool(invert)
+        pos = self.position_mm(axis, fraction)
+        if mode == "crinkle" and self._cells is not None:
+            lo, hi = self._range(a)
+            ids = np.nonzero(lo <= pos)[0] if below else np.nonzero(hi >= pos)[0]
+            return self.grid.extract_cells(ids)
+        normal = [0.0, 0.0, 0.0]
+        normal[a] = 1.0
+        origin = 0.5 * (self.bounds[0::2] + self.bounds[1::2])
+        origin[a] = pos
+        return self.grid.clip(normal=normal, origin=tuple(origin), invert=below, crinkle=mode == "crinkle")
+
+
+def aim_camera(plotter, bounds, *, axis: str = "x", mode: str = "crinkle", invert: bool = False) -> None:
+    """Point ``plotter``'s camera at the cut face of a :class:`Cutter` cut, framing ``bounds`` (mm).
+
+    With ``mode="off"`` the default view of :mod:`widgets._scene` is used.
+    """
+    b = np.asarray(bounds, float)
+    if b.shape != (6,) or not np.all(np.isfinite(b)):
+        return
+    if mode == "off":
+        direction, up = np.asarray(DEFAULT_VIEW, float), (0.0, 0.0, 1.0)
+    else:
+        _, d, up = _CUT_VIEWS[axis]
+        direction = np.asarray(d, float)
+        if invert:
+            direction[CLIP_AXES.index(axis)] *= -1.0
+    direction /= np.linalg.norm(direction)
+    centre = 0.5 * (b[0::2] + b[1::2])
+    radius = max(float(np.linalg.norm(b[1::2] - b[0::2])) / 2.0, 1e-6)
+    plotter.camera_position = [tuple(centre + 4.0 * radius * direction), tuple(centre), up]
+    plotter.renderer.ResetCamera(*b)
+    plotter.camera.Zoom(1.3)  # ResetCamera fits the bounding sphere, a box's corners leave room
+    plotter.renderer.ResetCameraClippingRange()
+
+
+class CutControls:
+    """The cut-plane controls: axis, kind, position (fraction of the extent) and side.
+
+    Attributes
+    ----------
+    controls : dict of str to ipywidgets.Widget
+        ``clip_axis``, ``clip_mode``, ``clip_position``, ``clip_invert``.
+    readout : ipywidgets.HTML
+        The plane's position in mm.
+    box : ipywidgets.VBox
+        All of them.
+    """
+
+    def __init__(self, *, prefix: str, style: dict):
+        ipw = require_ipywidgets()
+        self.controls = {
+            "clip_axis": ipw.ToggleButtons(options=CLIP_AXES, value="x", description="cut axis", style=style),
+            "clip_mode": ipw.ToggleButtons(options=CLIP_MODES, value="crinkle", description="cut", style=style,
+                                           tooltips=["whole elements (Figure 11)", "elements cut at the plane",
+                                                     "no cut"]),
+            "clip_position": ipw.FloatSlider(value=0.5, min=0.0, max=1.0, step=0.01, description="cut at",
+                                             continuous_update=True, readout_format=".2f", style=style),
+            "clip_invert": ipw.Checkbox(value=False, description="keep the other side", indent=False),
+        }
+        for key, w in self.controls.items():
+            w.add_class(f"ctkit-{prefix}-{key.replace('_', '-')}")
+        for w in self.controls.values():
+            if hasattr(w, "style") and hasattr(w.style, "button_width"):
+                w.style.button_width = "64px"
+        self.readout = ipw.HTML()
+        self.readout.add_class(f"ctkit-{prefix}-clip-readout")
+        c = self.controls
+        self.box = ipw.VBox([c["clip_mode"], c["clip_axis"], ipw.HBox([c["clip_position"], self.readout]),
+                             c["clip_invert"]])
+
+    def show(self, params: dict, cutter: Cutter | None) -> None:
+        """Set the controls to ``params`` (call inside the widget's quiet block) and the mm readout."""
+        for key in CLIP_KEYS:
+            self.controls[key].value = params[key]
+        off = params["clip_mode"] == "off"
+        for key in ("clip_axis", "clip_position", "clip_invert"):
+            self.controls[key].disabled = off
+        if cutter is None or off:
+            self.readout.value = ""
+        else:
+            mm = cutter.position_mm(params["clip_axis"], params["clip_position"])
+            self.readout.value = f"{params['clip_axis']} = {mm:.1f} mm"
+
+
+def add_colour_bar(plotter, title: str, actor, *, fmt: str = "%.3g"):
+    """A horizontal colour bar of ``actor``'s colours at the bottom right, labels and title below it."""
+    bar = plotter.add_scalar_bar(title=title, mapper=actor.mapper, n_labels=3, fmt=fmt, color="black",
+                                 title_font_size=12, label_font_size=11, width=0.5, height=0.06,
+                                 position_x=0.47, position_y=0.1)
+    bar.SetTextPositionToPrecedeScalarBar()
+    return bar
+
+
+def _figure_png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", facecolor="white")
+    return buf.getvalue()
+
+
+def quality_histograms_png(report, *, metrics=HIST_METRICS, width_px: int = 980, height_px: int = 200) -> bytes:
+    """PNG of one histogram per element metric of a :class:`ctkit.mesh.QualityReport`.
+
+    The ABAQUS warning limits of the report's criteria are drawn in red (shape
+    factor 1e-4, face angle 5 deg, aspect ratio 10), Verdict's "acceptable"
+    bounds for tetrahedra dashed grey (aspect ratio 3, scaled Jacobian 0.5,
+    min dihedral 40 deg). The shape factor is on a log axis (its warning limit
+    is 1e-4); elements with zero or negative volume are counted in its title.
+    Drawn with matplotlib's Agg canvas (no pyplot figure is left open).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import NullLocator
+
+    crit = report.criteria
+    limits = {
+        "shape_factor": [(crit.shape_factor_min, "red", "-")],
+        "min_face_angle": [(crit.face_angle_min, "red", "-")],
+        "max_face_angle": [(crit.face_angle_max, "red", "-")],
+        "aspect_ratio": [(crit.aspect_ratio_max, "red", "-"), (3.0, "0.5", "--")],
+        "scaled_jacobian": [(0.5, "0.5", "--")],
+        "min_dihedral": [(40.0, "0.5", "--")],
+    }
+    fig = Figure(figsize=(width_px / 100, height_px / 100), dpi=100)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(metrics), squeeze=False)[0]
+    for ax, name in zip(axes, metrics):
+        if name not in report.metrics:
+            raise ParameterError(f"unknown metric {name!r}; choose from {sorted(report.metrics)}")
+        v = np.asarray(report.metrics[name], float)
+        v = v[np.isfinite(v)]
+        title = name.replace("_", " ")
+        if name == "shape_factor":
+            bad = int((v <= 0).sum())
+            v = v[v > 0]
+            lo = min(float(v.min()) if v.size else 1e-5, 1e-5)
+            bins = np.logspace(math.floor(math.log10(lo)), 0, 41)
+            ax.set_xscale("log")
+            ax.xaxis.set_minor_locator(NullLocator())
+            if bad:
+                title += f" ({bad} <= 0)"
+        elif v.size and v.max() > v.min():
+            bins = 40
+        else:  # all equal (or none): one bin around the value
+            c = float(v[0]) if v.size else 0.0
+            bins = np.linspace(c - 0.5, c + 0.5, 2)
+        if v.size:
+            counts, edges = np.histogram(v, bins=bins)
+            ax.stairs(counts, edges, fill=True, color="0.45")
+            ax.set_yscale("log")
+            ax.set_ylim(0.7, None)
+            ax.yaxis.set_minor_locator(NullLocator())  # fewer tick objects: the figure draws in a third of the time
+        n_fail = len(report.failed.get(name, ()))
+        if n_fail:
+            title += f": {n_fail} flagged"
+        for lim, colour, style in limits.get(name, []):
+            ax.axvline(lim, color=colour, lw=1, ls=style)
+        ax.set_title(title, fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0].set_ylabel("elements", fontsize=8)
+    fig.subplots_adjust(left=0.055, right=0.99, bottom=0.17, top=0.87, wspace=0.32)  # tight_layout: ~1 s more
+    return _figure_png(fig)
+
+
+def _as_surface(surface_or_parts):
+    """(what tetrahedralize gets, one PolyData for the preview, number of parts)."""
+    import pyvista as pv
+
+    obj = surface_or_parts
+    if isinstance(obj, pv.PolyData):
+        items = [obj]
+        if "labels" in obj.cell_data:
+            n = len(np.unique(np.asarray(obj.cell_data["labels"])))
+            return obj, obj, max(n, 1)
+    elif isinstance(obj, pv.MultiBlock):
+        items = [obj[i] for i in range(obj.n_blocks)]
+    elif isinstance(obj, dict):
+        items = list(obj.values())
+    elif isinstance(obj, (list, tuple)):
+        items = list(obj)
+    else:
+        raise ParameterError("surface_or_parts must be a pyvista.PolyData surface or a list, dict or MultiBlock of "
+                             f"them (what ctkit.mesh.tetrahedralize takes), got {type(obj).__name__}")
+    if not items or any(not isinstance(s, pv.PolyData) or s.n_cells == 0 for s in items):
+        raise ParameterError("surface_or_parts: every part must be a pyvista.PolyData with triangles")
+    preview = items[0] if len(items) == 1 else pv.merge(items)
+    return obj, preview, len(items)
+
+
+# =========================================================================== the widget
+
+_MESH_KEYS = ("size_mode", "edge_length", "target_elements", "quality", "epsilon")
+_VIEW_KEYS = CLIP_KEYS + ("color_by", "opacity")
+_DEFAULTS = {"size_mode": "edge_length", "edge_length": None, "target_elements": 30000, "quality": "fast",
+             "epsilon": None, "clip_axis": "x", "clip_position": 0.5, "clip_mode": "crinkle", "clip_invert": False,
+             "color_by": "part", "opacity": 1.0}
+
+
+class MeshWidget(QuietControls):
+    """Tetrahedralize a surface with fTetWild and check the elements as ABAQUS does, with a 3-D cut view.
+
+    Wraps :func:`ctkit.mesh.tetrahedralize` and :func:`ctkit.mesh.check_mesh`.
+    The controls set the element size (an ideal edge length in mm, or a
+    target element count), the fTetWild preset and the envelope; "Run" meshes
+    in a background thread with a progress bar, "Cancel" stops fTetWild. The
+    result shows the quality table per part (the paper's Table 2), histograms
+    of the element metrics with the ABAQUS limits, and a 3-D view of the mesh
+    cut by a plane (the paper's Figure 11) with the elements the report flags
+    highlighted: warnings orange, errors red, each with a marker ball at its
+    centroid, drawn whole whatever the cut.
+
+    Parameters
+    ----------
+    surface_or_parts : pyvista.PolyData, list, dict or MultiBlock, optional
+        What :func:`~ctkit.mesh.tetrahedralize` takes: one closed surface in
+        mm or several parts. None only together with ``mesh``.
+    mesh : pyvista.UnstructuredGrid, optional
+        An existing tetrahedral mesh to show and check at once (a pipeline's,
+        or one made earlier); it stands for the current parameters until they
+        change. "Run" re-meshes ``surface_or_parts``.
+    size_mode : {"edge_length", "target_elements"}
+        Which of the two size controls applies.
+    edge_length : float, optional
+        Ideal edge length in mm; None: the preset's fraction of the bounding
+        box diagonal (shown beside the control; 0 in the control means None).
+    target_elements : int
+        Element count aimed at in ``"target_elements"`` mode (several fTetWild runs).
+    quality : {"fast", "default"}
+        fTetWild preset (:data:`ctkit.mesh.PRESETS`).
+    epsilon : float, optional
+        Envelope in mm; None: the preset's (0 in the control means None).
+    clip_axis : {"x", "y", "z"}
+    clip_position : float
+        Position of the cut plane as a fraction 0..1 of the mesh's extent along the axis.
+    clip_mode : {"crinkle", "exact", "off"}
+        Whole elements (Figure 11), elements cut at the plane, or no cut.
+    clip_invert : bool
+        Keep the other side of the plane (the camera turns to face it).
+    color_by : {"part", "scaled_jacobian", "min_dihedral", "aspect_ratio", "shape_factor"}
+        Cell colouring of the mesh (metrics with a colour bar).
+    opacity : float
+        Opacity of the mesh in [0.05, 1] (lower it to see flagged elements inside).
+    conformal, check_input, num_threads
+        Passed to :func:`~ctkit.mesh.tetrahedralize`.
+    run : bool
+        Mesh at once, in the constructor (blocking). Default: wait for "Run"
+        or :meth:`run`.
+    view_size : (int, int)
+        Size of the 3-D view in pixels.
+
+    Attributes
+    ----------
+    widget : ipywidgets.VBox
+        The controls and views.
+    progress_log : list of (float, str)
+        ``(fraction, message)`` of every progress report of the last run.
+    last_run : dict
+        ``seconds``, ``n_elements``, ``n_nodes`` of the last finished run.
+    last_update : dict
+        Timings (s) of the latest 3-D update: ``cut_s``, ``render_s``, ``update_s``.
+
+    Notes
+    -----
+    The widget does not display itself: put it last in a cell. The meshing
+    parameters take effect on the next run (fTetWild takes seconds to
+    minutes); the cut and colouring update the view at once. 3-D updates
+    are rendered on the kernel's main thread, the latest one only (see
+    :mod:`widgets._scene`); while fTetWild runs they wait for it to finish.
+    Errors of ctkit (a surface that is not closed, an edge length larger
+    than a part...) are shown in the widget's error line, not raised from
+    the button; :meth:`run` with ``blocking=True`` raises them too.
+    Exported notebooks show a static PNG of the view, the histograms and the
+    table (``_repr_mimebundle_``).
+
+    Examples
+    --------
+    >>> import pyvista as pv
+    >>> from widgets.mesh import MeshWidget
+    >>> w = MeshWidget(pv.Icosphere(radius=10.0, nsub=2), edge_length=5.0, epsilon=0.2)
+    >>> w.state
+    'idle'
+    >>> w.run(blocking=True)
+    >>> w.state, w.report.n_errors, w.result.n_cells > 50
+    ('done', 0, True)
+    >>> w.set_params(clip_axis="z", clip_position=0.3)
+    >>> w.close()
+    """
+
+    def __init__(self, surface_or_parts=None, *, mesh=None, size_mode: str = "edge_length",
+                 edge_length: float | None = None, target_elements: int = 30000, quality: str = "fast",
+                 epsilon: float | None = None, clip_axis: str = "x", clip_position: float = 0.5,
+                 clip_mode: str = "crinkle", clip_invert: bool = False, color_by: str = "part",
+                 opacity: float = 1.0, conformal: bool = True, check_input: bool = True,
+                 num_threads: int | None = None, run: bool = False, view_size=(520, 420)):
+        ipw = require_ipywidgets()
+        import pyvista as pv
+
+        if surface_or_parts is None and mesh is None:
+            raise ParameterError("give surface_or_parts (a closed surface or parts to mesh) or mesh (a mesh to show)")
+        if surface_or_parts is not None:
+            self._surface, self._input, self._n_parts = _as_surface(surface_or_parts)
+        else:
+            self._surface, self._input, self._n_parts = None, None, 1
+        if mesh is not None:
+            if not isinstance(mesh, pv.UnstructuredGrid) or mesh.n_cells == 0:
+                raise ParameterError(f"mesh must be a non-empty pyvista.UnstructuredGrid of tetrahedra, "
+                                     f"got {type(mesh).__name__}")
+            report = check_mesh(mesh)
+        self._tet_options = {"conformal": bool(conformal), "check_input": bool(check_input),
+                             "num_threads": num_threads}
+        self._lock = threading.RLock()
+        self._tls = threading.local()
+        self._observers: list = []
+        self._params = dict(_DEFAULTS)
+        self._result = None
+        self._report = None
+        self._result_key = None
+        self._hist_png = b""
+        self._display = None
+        self._state = "idle"
+        self._error = ""
+        self._cancel = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._view_pending = False
+        self._pending_job = None
+        self._framed = None
+        self._bar = None  # (title, actor) of the colour bar shown
+        self._closed = False
+        self._run_t0 = 0.0
+        self._last_progress = 0.0
+        self.progress_log: list = []
+        self.last_run: dict = {}
+        self.last_update: dict = {}
+        self._diag = None
+        if self._input is not None:
+            b = np.asarray(self._input.bounds, float)
+            self._diag = float(np.linalg.norm(b[1::2] - b[0::2]))
+
+        st = {"description_width": "120px"}
+        self._w = {
+            "size_mode": ipw.ToggleButtons(options=[("edge length", "edge_length"),
+                                                    ("target count", "target_elements")],
+                                           value="edge_length", description="element size", style=st),
+            "edge_length": ipw.BoundedFloatText(value=0.0, min=0.0, max=1e6, step=0.1, description="edge (mm)",
+                                                style=st, layout=ipw.Layout(width="230px")),
+            "target_elements": ipw.BoundedIntText(value=30000, min=10, max=100_000_000, step=1000,
+                                                  description="elements", style=st, layout=ipw.Layout(width="230px")),
+            "quality": ipw.Dropdown(options=list(PRESETS), value="fast", description="preset", style=st,
+                                    layout=ipw.Layout(width="230px")),
+            "epsilon": ipw.BoundedFloatText(value=0.0, min=0.0, max=1e6, step=0.05, description="envelope (mm)",
+                                            style=st, layout=ipw.Layout(width="230px")),
+            "color_by": ipw.Dropdown(options=COLOR_BY, value="part", description="colour", style=st,
+                                     layout=ipw.Layout(width="280px")),
+            "opacity": ipw.FloatSlider(value=1.0, min=0.05, max=1.0, step=0.05, description="opacity", style=st,
+                                       continuous_update=False),
+        }
+        self._w["size_mode"].style.button_width = "100px"
+        self._cut = CutControls(prefix="mesh", style=st)
+        self._w.update(self._cut.controls)
+        for key, w in self._w.items():
+            if not key.startswith("clip_"):
+                w.add_class(f"ctkit-mesh-{key.replace('_', '-')}")
+            w.observe(partial(self._on_control, key), names="value")
+        self._w_edge_hint = ipw.HTML()
+        self._w_eps_hint = ipw.HTML()
+        self._w_run = ipw.Button(description="Run", icon="play", button_style="success",
+                                 layout=ipw.Layout(width="90px"))
+        self._w_run.add_class("ctkit-mesh-run")
+        self._w_cancel = ipw.Button(description="Cancel", icon="stop", disabled=True, layout=ipw.Layout(width="90px"))
+        self._w_cancel.add_class("ctkit-mesh-cancel")
+        self._w_progress = ipw.FloatProgress(value=0.0, min=0.0, max=1.0, layout=ipw.Layout(width="200px"))
+        self._w_progress.add_class("ctkit-mesh-progress")
+        self._w_status = ipw.HTML()
+        self._w_status.add_class("ctkit-mesh-status")
+        self._w_error = ipw.HTML()
+        self._w_error.add_class("ctkit-mesh-error")
+        self._w_table = ipw.HTML()
+        self._w_table.add_class("ctkit-mesh-quality-table")
+        self._w_legend = ipw.HTML()
+        self._w_legend.add_class("ctkit-mesh-legend")
+        self._w_hist = ipw.Image(format="png")
+        self._w_hist.add_class("ctkit-mesh-histograms")
+        self._w_run.on_click(lambda _: self._guarded(self.run))
+        self._w_run.disabled = self._surface is None
+        self._w_cancel.on_click(lambda _: self.cancel())
+
+        self._scene = Scene(window_size=view_size, styles=self._styles(), css_class="ctkit-3d-view")
+        self._scene.on_error = self._show_error
+
+        size_box = ipw.VBox([self._w["size_mode"], ipw.HBox([self._w["edge_length"], self._w_edge_hint]),
+                             self._w["target_elements"], self._w["quality"],
+                             ipw.HBox([self._w["epsilon"], self._w_eps_hint])])
+        run_box = ipw.HBox([self._w_run, self._w_cancel, self._w_progress])
+        view_box = ipw.VBox([self._cut.box, self._w["color_by"], self._w["opacity"]])
+        controls = ipw.VBox([size_box, run_box, self._w_status, self._w_error, view_box, self._w_legend])
+        self.widget = ipw.VBox([ipw.HBox([self._scene.widget, controls]), self._w_table, self._w_hist])
+        self.widget.add_class("ctkit-mesh")
+
+        self.set_params(size_mode=size_mode, edge_length=edge_length, target_elements=target_elements,
+                        quality=quality, epsilon=epsilon, clip_axis=clip_axis, clip_position=clip_position,
+                        clip_mode=clip_mode, clip_invert=clip_invert, color_by=color_by, opacity=opacity)
+        if mesh is not None:
+            self._set_result(mesh, report, self._mesh_key(self._params), seconds=None)
+            self._state = "done"
+        self._sync()
+        self._request_view()
+        if run:
+            self.run(blocking=True)
+
+    # -- parameters ---------------------------------------------------------------------------
+    def get_params(self) -> dict:
+        """The parameters: size and preset (``size_mode``, ``edge_length``, ``target_elements``,
+        ``quality``, ``epsilon``) and view (``clip_axis``, ``clip_position``, ``clip_mode``,
+        ``clip_invert``, ``color_by``, ``opacity``)."""
+        with self._lock:
+            return dict(self._params)
+
+    def set_params(self, **params) -> None:
+        """Set any of the parameters :meth:`get_params` returns.
+
+        Everything is checked before anything changes. Meshing parameters
+        apply on the next :meth:`run`; view parameters update the 3-D view
+        (at once when called on the main thread).
+
+        Raises
+        ------
+        ctkit.errors.ParameterError
+            An unknown parameter or a bad value; the message names it.
+        """
+        _unknown(params, _DEFAULTS, "MeshWidget")
+        new = {k: self._check(k, v) for k, v in params.items()}
+        with self._lock:
+            old = dict(self._params)
+            self._params.update(new)
+            changed = {k for k in new if new[k] != old[k]}
+            self._sync()
+        if not changed:
+            return
+        if changed & set(_VIEW_KEYS):
+            self._request_view()
+        self._show_status()
+        self._notify("params", old, self.get_params())
+
+    @staticmethod
+    def _check(key, value):
+        if key in CLIP_KEYS:
+            return check_clip(key, value)
+        if key == "size_mode":
+            return _choice(value, key, SIZE_MODES)
+        if key == "quality":
+            return _choice(value, key, tuple(PRESETS))
+        if key == "color_by":
+            return _choice(value, key, COLOR_BY)
+        if key in ("edge_length", "epsilon"):
+            return None if value is None else _number(value, key, lo=0.0, lo_open=True, unit=" mm")
+        if key == "target_elements":
+            return _whole(value, key, 10, 100_000_000)
+        if key == "opacity":
+            return _number(value, key, lo=0.05, hi=1.0)
+        raise KeyError(key)
+
+    def observe(self, handler) -> None:
+        """Call ``handler(change)`` on changes: ``change["name"]`` is ``"params"`` (old and new parameter
+        dicts), ``"state"`` (``"idle"``, ``"running"``, ``"done"``, ``"cancelled"``, ``"failed"``) or
+        ``"result"`` (new: the element count); ``change["owner"]`` is the widget.
+
+        Handlers may run on a widget callback thread or the meshing thread.
+        """
+        self._observers.append(handler)
+
+    def unobserve(self, handler) -> None:
+        """Stop calling ``handler``."""
+        self._observers.remove(handler)
+
+    # -- running ------------------------------------------------------------------------------
+    @property
+    def state(self) -> str:
+        """``"idle"`` (no mesh yet), ``"running"``, ``"done"``, ``"cancelled"`` or ``"failed"``."""
+        return self._state
+
+    @property
+    def stale(self) -> bool:
+        """True when the meshing parameters changed since the mesh shown was made (or there is none)."""
+        return self._result is None or self._result_key != self._mesh_key(self._params)
+
+    def tetrahedralize_kwargs(self) -> dict:
+        """The keyword arguments :meth:`run` passes to :func:`ctkit.mesh.tetrahedralize` (besides ``progress``)."""
+        p = self.get_params()
+        kw = {"quality": p["quality"], "epsilon": p["epsilon"], **self._tet_options}
+        if p["size_mode"] == "edge_length":
+            kw["edge_length"] = p["edge_length"]
+        else:
+            kw["target_elements"] = p["target_elements"]
+        return kw
+
+    def run(self, *, blocking: bool = False) -> None:
+        """Mesh the surface with the current parameters.
+
+        Parameters
+        ----------
+        blocking : bool
+            Mesh in the calling thread and return when done (what a notebook
+            run unattended wants; ctkit errors are raised after being shown);
+            default a background thread (see :meth:`wait`, :meth:`cancel`).
+
+        Raises
+        ------
+        ctkit.errors.ParameterError
+            The widget was given a mesh only (nothing to mesh).
+        """
+        with self._lock:
+            if self._state == "running":
+                return
+            if self._surface is None:
+                raise ParameterError("this widget was given a mesh only; pass surface_or_parts to mesh again")
+            kwargs = self.tetrahedralize_kwargs()
+            key = self._mesh_key(self._params)
+            self._cancel.clear()
+            self._error = ""
+            self._w_error.value = ""
+            self.progress_log = []
+            self._run_t0 = time.perf_counter()
+            with self._quiet():
+                self._w_progress.value = 0.0
+                self._w_progress.bar_style = ""
+            self._set_state("running")
+        if blocking:
+            try:
+                self._mesh(kwargs, key, raise_errors=True)
+            finally:
+                self._flush_view()
+        else:
+            self._thread = threading.Thread(target=self._mesh, args=(kwargs, key), name="ctkit-mesh", daemon=True)
+            self._thread.start()
+
+    def cancel(self) -> None:
+        """Stop a running fTetWild at its next progress report (the previous mesh stays)."""
+        if self._state == "running":
+            self._cancel.set()
+            self._w_status.value = "cancelling ..."
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait for a background run to end; False on timeout.
+
+        On the main thread it also renders a 3-D update left waiting (when
+        no kernel loop was there to render it).
+        """
+        t = self._thread
+        if t is not None:
+            t.join(timeout)
+            if t.is_alive():
+                return False
+        self._flush_view()
+        return True
+
+    # -- results ------------------------------------------------------------------------------
+    @property
+    def result(self):
+        """The volume mesh (:class:`pyvista.UnstructuredGrid`, mm) for the current meshing parameters.
+
+        Waits for a background run; meshes (blocking) when there is no mesh
+        yet or the meshing parameters changed since it was made.
+        """
+        self.wait()
+        if self.stale:
+            self.run(blocking=True)
+            if self.stale:
+                raise MeshingCancelled(self._error or "meshing was cancelled; run it again")
+        return self._result
+
+    @property
+    def report(self):
+        """:class:`ctkit.mesh.QualityReport` of :attr:`result` (per element, per part)."""
+        self.result  # noqa: B018 - makes it when needed
+        return self._report
+
+    @property
+    def highlighted(self) -> dict:
+        """Cell ids drawn highlighted in the 3-D view: ``{"warnings": ids, "errors": ids}``."""
+        if self._report is None:
+            return {"warnings": np.zeros(0, np.int64), "errors": np.zeros(0, np.int64)}
+        return {"warnings": np.asarray(self._report.warning_ids), "errors": np.asarray(self._report.error_ids)}
+
+    def preview_png(self) -> bytes:
+        """PNG of the 3-D view as last rendered."""
+        return self._scene.png()
+
+    def histograms_png(self) -> bytes:
+        """PNG of the metric histograms of the last mesh (empty before one is made)."""
+        return self._hist_png
+
+    def png(self) -> bytes:
+        """One static picture: the 3-D view, the quality table as text, the histograms."""
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+        from PIL import Image
+
+        tiles = [Image.open(io.BytesIO(self.preview_png())).convert("RGB")]
+        if self._report is not None:
+            text = "\n".join(textwrap.fill(line, 135, subsequent_indent="    ")
+                             for line in self._report.to_text().splitlines())
+            n = text.count("\n") + 1
+            fig = Figure(figsize=(9.8, 0.16 * n + 0.2), dpi=100)
+            FigureCanvasAgg(fig)
+            fig.text(0.01, 0.5, text, va="center", fontsize=8, family="monospace")
+            tiles.append(Image.open(io.BytesIO(_figure_png(fig))).convert("RGB"))
+        if self._hist_png:
+            tiles.append(Image.open(io.BytesIO(self._hist_png)).convert("RGB"))
+        out = Image.new("RGB", (max(t.width for t in tiles), sum(t.height for t in tiles)), "white")
+        y = 0
+        for t in tiles:
+            out.paste(t, (0, y))
+            y += t.height
+        buf = io.BytesIO()
+        out.save(buf, format="PNG")
+        return buf.getvalue()
+
+    def close(self) -> None:
+        """Stop a run, free the 3-D plotter and close the ipywidgets."""
+        self._cancel.set()
+        self.wait(10.0)
+        self._closed = True
+        self._scene.close()
+        _close_all(self.widget)
+
+    # -- internals ----------------------------------------------------------------------------
+    @staticmethod
+    def _mesh_key(p: dict) -> tuple:
+        size = ("edge_length", p["edge_length"]) if p["size_mode"] == "edge_length" \
+            else ("target_elements", p["target_elements"])
+        return size + (p["quality"], p["epsilon"])
+
+    def _styles(self) -> dict:
+        n = max(int(self._n_parts), 1)
+        styles = {
+            "input": {"color": PART_COLOURS[0], "smooth_shading": True, "specular": 0.2},
+            "mesh_part": {"scalars": "part", "cmap": [PART_COLOURS[i % len(PART_COLOURS)] for i in range(n)],
+                          "clim": (-0.5, n - 0.5), "n_colors": n, "show_scalar_bar": False, **_EDGES},
+            "warnings": {"color": WARNING_COLOUR, **_EDGES},
+            "errors": {"color": ERROR_COLOUR, **_EDGES},
+            "warning_markers": {"color": WARNING_COLOUR, "opacity": 0.6},
+            "error_markers": {"color": ERROR_COLOUR, "opacity": 0.6},
+        }
+        for name, (_, cmap, clim) in METRIC_STYLES.items():
+            styles[f"mesh_{name}"] = {"scalars": name, "cmap": cmap, "clim": clim, "show_scalar_bar": False,
+                                      **_EDGES}
+        return styles
+
+    def _set_state(self, state: str) -> None:
+        old, self._state = self._state, state
+        running = state == "running"
+        self._w_run.disabled = running or self._surface is None
+        self._w_cancel.disabled = not running
+        self._show_status()
+        if old != state:
+            self._notify("state", old, state)
+
+    def _notify(self, name, old, new) -> None:
+        for h in list(self._observers):
+            h({"name": name, "old": old, "new": new, "owner": self})
+
+    def _guarded(self, fn) -> None:
+        try:
+            fn()
+        except CTKitError as exc:
+            self._show_error(exc)
+
+    def _show_error(self, exc) -> None:
+        self._error = str(exc)
+        self._w_error.value = f"<span style='color:#b00'>{html.escape(self._error)}</span>"
+
+    def _preset_mm(self, frac_name: str) -> float | None:
+        if self._diag is None:
+            return None
+        return getattr(PRESETS[self._params["quality"]], frac_name) * self._diag
+
+    def _sync(self) -> None:
+        """Controls follow the parameters (quietly)."""
+        p = self._params
+        with self._quiet():
+            for key, w in self._w.items():
+                if key in CLIP_KEYS:
+                    continue
+                v = p[key]
+                w.value = 0.0 if v is None and key in ("edge_length", "epsilon") else v
+            self._cut.show(p, self._display["cutter"] if self._display else None)
+        by_edge = p["size_mode"] == "edge_length"
+        self._w["edge_length"].disabled = not by_edge
+        self._w["target_elements"].disabled = by_edge
+        edge, eps = self._preset_mm("edge_length_fac"), self._preset_mm("epsilon_fac")
+        self._w_edge_hint.value = "" if edge is None else f"<small>0: preset, {edge:.2g} mm</small>"
+        self._w_eps_hint.value = "" if eps is None else f"<small>0: preset, {eps:.2g} mm</small>"
+
+    def _show_status(self) -> None:
+        s = self._state
+        if s == "running":
+            return  # the progress reports write the status
+        if self._result is None:
+            text = {"idle": "no mesh yet: press Run (fTetWild takes seconds to minutes)",
+                    "cancelled": "cancelled; no mesh yet", "failed": "failed; no mesh yet"}.get(s, "")
+        else:
+            m, r = self._result, self._report
+            text = f"{m.n_cells:,} elements, {m.n_points:,} nodes"
+            if self.last_run.get("seconds") is not None:
+                text += f" in {self.last_run['seconds']:.1f} s"
+            text += f"; {r.n_warnings} warnings ({r.warnings_pct:.3f}%), {r.n_errors} errors"
+            if s == "cancelled":
+                text = "cancelled; showing the previous mesh: " + text
+            elif s == "failed":
+                text = "failed; showing the previous mesh: " + text
+            if self.stale:
+                text += " &mdash; <b>parameters changed since: press Run</b>"
+        self._w_status.value = text
+
+    def _progress(self, fraction: float, message: str):
+        self.progress_log.append((float(fraction), str(message)))
+        now = time.perf_counter()
+        if now - self._last_progress > 0.1 or fraction >= 1.0 or len(self.progress_log) == 1:
+            self._last_progress = now
+            with self._quiet():
+                self._w_progress.value = min(max(float(fraction), 0.0), 1.0)
+            if not self._cancel.is_set():
+                self._w_status.value = html.escape(f"meshing {100 * fraction:.0f}%: {message} "
+                                                   f"({now - self._run_t0:.1f} s)")
+        return not self._cancel.is_set()
+
+    def _mesh(self, kwargs: dict, key: tuple, *, raise_errors: bool = False) -> None:
+        try:
+            mesh = tetrahedralize(self._surface, progress=self._progress, **kwargs)
+            report = check_mesh(mesh)
+        except MeshingCancelled:
+            with self._lock:
+                self._w_progress.bar_style = "warning"
+                self._set_state("cancelled")
+            return
+        except CTKitError as exc:
+            with self._lock:
+                self._show_error(exc)
+                self._w_progress.bar_style = "danger"
+                self._set_state("failed")
+            if raise_errors:
+                raise
+            return
+        except Exception as exc:  # noqa: BLE001 - shown; raised to a blocking caller, logged on the thread
+            with self._lock:
+                self._show_error(f"{type(exc).__name__}: {exc}")
+                self._set_state("failed")
+            if raise_errors:
+                raise
+            log.exception("meshing failed")
+            return
+        self._set_result(mesh, report, key, seconds=time.perf_counter() - self._run_t0)
+        with self._lock:
+            self._w_progress.value = 1.0
+            self._w_progress.bar_style = "success"
+            self._set_state("done")
+        self._notify("result", None, int(mesh.n_cells))
+        self._request_view()
+
+    def _set_result(self, mesh, report, key, *, seconds) -> None:
+        hist = quality_histograms_png(report)
+        with self._lock:
+            self._result, self._report, self._result_key = mesh, report, key
+            self._hist_png = hist
+            self._display = None
+            self.last_run = {"seconds": seconds, "n_elements": int(mesh.n_cells), "n_nodes": int(mesh.n_points)}
+        self._w_table.value = report._repr_html_()
+        self._w_hist.value = hist
+        names = part_names(mesh)
+        swatches = " ".join(
+            f"<span style='background:{PART_COLOURS[i % len(PART_COLOURS)]};padding:0 6px'>&nbsp;</span> "
+            f"{html.escape(n)}" for i, n in enumerate(names))
+        self._w_legend.value = (f"<small>{swatches}; highlighted: <span style='color:{WARNING_COLOUR}'>"
+                                f"&#9679; {report.n_warnings} warnings</span>, <span style='color:{ERROR_COLOUR}'>"
+                                f"&#9679; {report.n_errors} errors</span></small>")
+        self._show_status()
+
+    # -- internals: the 3-D view ----------------------------------------------------------------
+    def _request_view(self) -> None:
+        """Update the 3-D view on the main thread (after a run, when one is going on)."""
+        on_main = threading.current_thread() is threading.main_thread()
+        if self._state == "running":
+            self._view_pending = True
+            return
+        if not on_main and self._scene.runner.loop is None:
+            self._pending_job = self._view_job  # no kernel loop to hand it to: rendered by wait()
+            return
+        self._view_pending = False
+        self._scene.submit(self._view_job)
+
+    def _flush_view(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+        if self._pending_job is not None or self._view_pending:
+            self._pending_job = None
+            self._view_pending = False
+            self._scene.submit(self._view_job)
+
+    def _display_data(self):
+        """Mesh with the metrics as cell data, its cutter and the highlighted elements (made once per mesh)."""
+        import pyvista as pv
+
+        if self._result is None:
+            return None
+        if self._display is not None and self._display["mesh"] is self._result:
+            return self._display
+        mesh, rep = self._result, self._report
+        grid = mesh.copy(deep=False)  # new arrays go on the copy only
+        for name in METRIC_STYLES:
+            grid.cell_data[name] = np.asarray(rep.metrics[name], float)
+        if "part" not in grid.cell_data:
+            grid.cell_data["part"] = np.zeros(grid.n_cells, np.int32)
+        cells = _corners(grid)
+        pts = np.asarray(grid.points, float)
+        edge = float(np.median(np.linalg.norm(pts[cells[:, 0]] - pts[cells[:, 1]], axis=1))) if cells is not None \
+            and len(cells) else 1.0
+        ball = pv.Sphere(radius=0.6 * edge, theta_resolution=12, phi_resolution=8)
+        flagged = {}
+        for kind, ids in (("warnings", rep.warning_ids), ("errors", rep.error_ids)):
+            ids = np.asarray(ids, np.int64)
+            if len(ids) == 0:
+                flagged[kind] = flagged[kind[:-1] + "_markers"] = None
+                continue
+            flagged[kind] = grid.extract_cells(ids)
+            centres = pts[cells[ids[:_MAX_MARKERS]]].mean(axis=1) if cells is not None \
+                else np.asarray(flagged[kind].cell_centers().points)[:_MAX_MARKERS]
+            flagged[kind[:-1] + "_markers"] = pv.PolyData(centres).glyph(geom=ball, scale=False, orient=False)
+        self._display = {"mesh": mesh, "grid": grid, "cutter": Cutter(grid), "flagged": flagged}
+        with self._quiet():
+            self._cut.show(self._params, self._display["cutter"])
+        return self._display
+
+    def _view_job(self) -> None:
+        if self._closed:
+            return
+        if self._state == "running":
+            self._view_pending = True
+            return
+        t0 = time.perf_counter()
+        with self._lock:
+            p = dict(self._params)
+            disp = self._display_data()
+            scene = self._scene
+            names = [f"mesh_{c}" for c in COLOR_BY]
+            meshes = {n: None for n in names + ["input", "warnings", "errors", "warning_markers", "error_markers"]}
+            t1 = time.perf_counter()
+            if disp is None:
+                meshes["input"] = self._input
+                bounds = np.asarray(self._input.bounds, float) if self._input is not None else None
+                frame = ("input",)
+                active = None
+            else:
+                cut = disp["cutter"].cut(p["clip_axis"], p["clip_position"], p["clip_mode"], p["clip_invert"])
+                if cut.n_cells:
+                    cut.set_active_scalars(p["color_by"], preference="cell")
+                active = f"mesh_{p['color_by']}"
+                meshes[active] = cut
+                meshes.update(disp["flagged"])
+                bounds = disp["cutter"].bounds
+                frame = (tuple(bounds), p["clip_axis"], p["clip_mode"], p["clip_invert"])
+            t2 = time.perf_counter()
+            pl = scene.plotter
+            if frame != self._framed and bounds is not None:
+                if self._framed is None or self._framed[0] != frame[0]:
+                    scene.set_bounds(bounds)
+                if disp is not None:
+                    aim_camera(pl, bounds, axis=p["clip_axis"], mode=p["clip_mode"], invert=p["clip_invert"])
+                self._framed = frame
+            fresh = active is not None and active not in scene._actors
+            if not fresh:
+                self._dress(active, p)
+            scene.update(meshes)
+            if fresh:
+                self._dress(active, p)
+                scene.render()
+        t3 = time.perf_counter()
+        self.last_update.update(cut_s=t2 - t1, render_s=scene.last_render_s, update_s=t3 - t0,
+                                n_cells_shown=int(meshes[active].n_cells) if active else 0, done=t3)
+
+    def _dress(self, active, p) -> None:
+        """Opacity and colour bar of the mesh actor ``active``."""
+        pl = self._scene.plotter
+        actor = self._scene._actors.get(active) if active else None
+        if actor is not None:
+            actor.GetProperty().SetOpacity(float(p["opacity"]))
+        title = METRIC_STYLES[p["color_by"]][0] if actor is not None and p["color_by"] in METRIC_STYLES else None
+        if self._bar is not None and (self._bar[0] != title or self._bar[1] is not actor):
+            pl.remove_scalar_bar(self._bar[0], render=False)
+            self._bar = None
+        if title is not None and self._bar is None:
+            add_colour_bar(pl, title, actor, fmt="%.2g")
+            self._bar = (title, actor)
+
+    # -- callbacks (any thread) ------------------------------------------------------------------
+    def _on_control(self, key, change) -> None:
+        if self._updating:
+            return
+        value = change["new"]
+        if key in ("edge_length", "epsilon") and not value:
+            value = None  # 0 in the control: the preset's
+        try:
+            self.set_params(**{key: value})
+        except CTKitError as exc:
+            with self._lock:
+                self._sync()
+            self._show_error(exc)
+
+    def _repr_mimebundle_(self, **kwargs):
+        bundle = self.widget._repr_mimebundle_(**kwargs) or {}
+        bundle["image/png"] = base64.b64encode(self.png()).decode("ascii")
+        n = self._result.n_cells if self._result is not None else 0
+        bundle["text/plain"] = f"MeshWidget(state={self._state!r}, {n} elements, quality={self._params['quality']!r})"
+        return bundle
