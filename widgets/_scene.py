@@ -38,25 +38,95 @@ Both cases work.
 Headless (Linux without ``DISPLAY``, libEGL present), the first plotter sets
 ``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow`` unless it is set already,
 so VTK renders through EGL without trying X first.
+
+Rotatable view
+--------------
+The toggle under the picture (``picture`` / ``rotate``) switches to a view
+the mouse turns in the browser: the scene's actors (the same meshes,
+colours, scalars and camera) exported as an offline vtk.js document and
+shown in an ``<iframe srcdoc>`` inside an :class:`ipywidgets.HTML`. It needs
+no server route and loads nothing from the network (the document carries a
+Content-Security-Policy that forbids it), so it works wherever the picture
+does. Volume meshes are shown as their outer surface (with the cut faces of
+a clipped mesh). The scene is serialized with trame-vtk's own serializers and
+viewer (``trame_vtk.modules.vtk.serializers``, ``trame_vtk.tools.vtksz2html``),
+the code behind pyvista's ``plotter.trame.export_html``, which also starts a
+trame server in the kernel (an HTTP port, and ``nest_asyncio2`` patching the
+kernel's asyncio) only to call that serializer: 0.57 s per export at 100k
+triangles (2 s the first time) against 0.08-0.15 s here, where the arrays
+are deflated at level 1 instead of 6 (2.8 instead of 2.5 MB for a 99k-triangle
+sphere).
+
+Measured here (2 shared cores; export = kernel time, load = from the HTML
+reaching the page to the scene drawn in headless Chromium):
+
+=====================================  ===========  ======  =====
+scene                                  export       HTML    load
+=====================================  ===========  ======  =====
+surface, 100k triangles                0.08-0.15 s  2.4 MB  1.0 s
+fTetWild mesh, 25k tets, 8.5k faces    0.04 s       1.3 MB  0.6 s
+the same clipped, 13k tets             0.03 s       1.2 MB  0.5 s
+=====================================  ===========  ======  =====
+
+(about 1 MB of every document is the vtk.js viewer itself). The export
+reads VTK objects, so it runs on the main thread like a render, through a
+:class:`MainThreadRunner` of its own. Exporting on every change would add
+~0.1 s of main-thread time to each ~0.13 s frame at 100k triangles, and
+the browser needs 0.5-1 s to load each document, so a moving slider would
+show a view being loaded most of the time. Instead, while the scene changes
+in rotate mode, each render updates the picture, which is shown in place of
+the stale rotatable view, and the rotatable view is exported again once no
+new frame came for ``rotate_delay`` seconds (0.5 by default). The camera the
+user turned to is kept in the page (per scene, in the parent window) and
+applied to the next export as long as the kernel's camera did not move
+meanwhile (the turn buttons and resets move it, and win). Without trame-vtk
+the toggle says what to install and stays on ``picture``; an export that
+fails is shown under the view, not raised.
+
+A live trame view (not offered)
+-------------------------------
+pyvista's server backends were tried in JupyterLab 4.6.7 with Debian's
+headless Chromium (``pl.show(jupyter_backend=B, return_viewer=True)`` for B
+in ``client``, ``server``, ``trame``, with ``VTK_WASM_DIR_OVERRIDE`` naming an
+empty folder): each started an aiohttp trame server inside the kernel
+(through ``nest_asyncio2`` on the main thread) and returned an iframe on
+``http://localhost:PORT``. 8 s after the cell ran, all three still showed
+"Loading..."; in a longer run of ``server`` the view had drawn 11 s after it
+and turned under a mouse drag (rendered in the kernel), and no request
+left the machine. It is not wired into :class:`Scene`:
+it works only where the browser reaches that port (the same machine, or
+jupyter-server-proxy on JupyterHub/Binder, which was not exercised here),
+not where only the notebook server's port is reachable, nor in exported
+notebooks; it patches the
+kernel's event loop; and every slider frame would have to be pushed to a
+second view. The offline view above turns on the client with none of that.
 """
 
 from __future__ import annotations
 
 import asyncio
 import ctypes.util
+import html
+import importlib.util
 import io
+import json
 import logging
 import os
+import re
 import sys
 import threading
 import time
+import uuid
+import zipfile
 from collections.abc import Callable, Mapping
 
 import numpy as np
 
+from ctkit.errors import MissingDependencyError, ParameterError
+
 from ._deps import require_ipywidgets
 
-__all__ = ["MainThreadRunner", "Scene", "png_bytes"]
+__all__ = ["MODES", "MainThreadRunner", "Scene", "png_bytes", "vtkjs_document"]
 
 log = logging.getLogger(__name__)
 
@@ -187,6 +257,151 @@ def _prefer_egl() -> None:
 #: Direction from the focal point to the camera: in front (-y in LPS), to the right and above.
 DEFAULT_VIEW = (0.55, -1.0, 0.45)
 
+#: The views :class:`Scene` shows: the PNG picture, or the offline vtk.js view the mouse turns.
+MODES = ("picture", "rotate")
+
+_NEEDS_TRAME_VTK = "the rotatable view needs trame-vtk: pip install 'ctkit-fe[widgets]'"
+
+# The exported document loads nothing from the network: vtk.js only needs inline scripts
+# and styles, and data:/blob: URLs (its viewer would otherwise fetch favicons from the web).
+_CSP = ("default-src 'none'; script-src 'unsafe-inline' 'unsafe-eval' blob:; style-src 'unsafe-inline'; "
+        "img-src data: blob:; font-src data:; connect-src data: blob:; worker-src blob:")
+
+# Keeps the camera the user turned to across exports of one scene, in the parent window (the
+# srcdoc frame has its origin); applied when the kernel's camera is still the one it was turned
+# from. The vtk.js viewer exposes its render window as window.global.renderWindow.
+_CAMERA_JS = """<script>
+(() => {
+  const KEY = %(key)s, SIG = %(sig)s, kernel = JSON.parse(SIG);
+  let store = {};
+  try { store = window.parent.ctkitSceneCameras = window.parent.ctkitSceneCameras || {}; } catch (e) {}
+  const near = (a, b) => a.every((v, i) => Math.abs(v - b[i]) <= 1e-6 * (1 + Math.abs(b[i])));
+  let tries = 0;
+  function hook() {
+    const rw = window.global && window.global.renderWindow;
+    const ren = rw && rw.getRenderers().find(
+      (r) => r.getViewProps().length && near(r.getActiveCamera().getPosition(), kernel[0]));
+    if (!ren) {
+      if (++tries < 400) setTimeout(hook, 25);
+      return;
+    }
+    const cam = ren.getActiveCamera();
+    const saved = store[KEY];
+    if (saved && saved.sig === SIG) {
+      cam.setPosition(...saved.position);
+      cam.setFocalPoint(...saved.focalPoint);
+      cam.setViewUp(...saved.viewUp);
+      ren.resetCameraClippingRange();
+      rw.render();
+    }
+    cam.onModified(() => {
+      store[KEY] = {sig: SIG, position: cam.getPosition(), focalPoint: cam.getFocalPoint(), viewUp: cam.getViewUp()};
+    });
+    document.body.dataset.ctkitCamera = saved && saved.sig === SIG ? "kept" : "kernel";
+  }
+  hook();
+})();
+</script>
+"""
+
+_VTKJS = None  # (serializers module, write_html) once imported
+
+
+def _vtkjs():
+    """trame-vtk's scene serializers and offline viewer writer (imported on first use)."""
+    global _VTKJS
+    if _VTKJS is None:
+        argv = sys.argv
+        try:
+            # trame parses sys.argv when its application modules are imported (and exits on
+            # options it cannot read, such as pytest's); these modules do not, today
+            sys.argv = argv[:1]
+            from trame_vtk.modules.vtk import serializers
+            from trame_vtk.tools.vtksz2html import write_html
+        except ImportError as exc:
+            raise MissingDependencyError(f"{_NEEDS_TRAME_VTK} ({exc})") from None
+        finally:
+            sys.argv = argv
+        _VTKJS = (serializers, write_html)
+    return _VTKJS
+
+
+def _camera_signature(camera) -> str:
+    return json.dumps([[round(float(v), 9) for v in vec] for vec in
+                       (camera.GetPosition(), camera.GetFocalPoint(), camera.GetViewUp())])
+
+
+def _drop_hidden(node: dict) -> None:
+    """Leave hidden actors (and so their arrays) out of a serialized scene tree, in place."""
+    deps = node.get("dependencies") or []
+    hidden = {d.get("id") for d in deps if "Actor" in str(d.get("type", ""))
+              and (d.get("properties") or {}).get("visibility") == 0}
+    if hidden:
+        refs = {f"instance:${{{h}}}" for h in hidden}
+        node["dependencies"] = deps = [d for d in deps if d.get("id") not in hidden]
+        node["calls"] = [c for c in node.get("calls", []) if not (len(c) > 1 and set(map(str, c[1])) & refs)]
+    for d in deps:
+        _drop_hidden(d)
+
+
+def vtkjs_document(render_window, *, key: str = "", title: str = "3-D view") -> str:
+    """A VTK render window's scene as one self-contained, offline vtk.js HTML document.
+
+    Parameters
+    ----------
+    render_window : vtkRenderWindow
+        The window whose renderers, visible actors (meshes, colours, scalars
+        with their lookup tables) and cameras are exported. Read only; call it
+        on the thread VTK draws on.
+    key : str
+        Names the scene across exports: the camera the user turned to in one
+        document is applied to the next with the same key, while the window's
+        camera has not moved. Empty: no such memory.
+    title : str
+        The document's title.
+
+    Returns
+    -------
+    str
+        The HTML document (the vtk.js viewer, ~1 MB, plus the scene's arrays
+        deflated and base64-encoded: ~2.8 MB at 100k triangles).
+
+    Raises
+    ------
+    MissingDependencyError
+        trame-vtk is not installed.
+    """
+    serializers, write_html = _vtkjs()
+    serializers.initialize_serializers()
+    ctx = serializers.SynchronizationContext()
+    ctx.set_ignore_last_dependencies(True)  # a whole scene, not a difference to the last one
+    camera = render_window.GetRenderers().GetFirstRenderer().GetActiveCamera()
+    window_id = serializers.reference_id(render_window)
+    scene = serializers.serialize(None, render_window, window_id, ctx, 1)
+    if scene is None:
+        raise RuntimeError(f"trame-vtk cannot serialize a {render_window.GetClassName()}")
+    _drop_hidden(scene)
+    scene["extra"] = {"vtkRefId": window_id, "centerOfRotation": camera.GetFocalPoint(),
+                      "camera": serializers.reference_id(camera)}
+    hashes = {}
+    for entry in serializers.extract_array_hash(scene):
+        hashes[entry["hash"]] = dict(**entry, content=ctx.get_cached_data_array(entry["hash"], False))
+    index = json.dumps({"hashes": hashes, "scene": scene})
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:  # a fixed date: the same scene gives the same document
+        info = zipfile.ZipInfo("index.json", date_time=(2000, 1, 1, 0, 0, 0))
+        zf.writestr(info, index, compress_type=zipfile.ZIP_DEFLATED, compresslevel=1)
+    out = io.StringIO()
+    write_html(buf.getvalue(), out)
+    doc = out.getvalue()
+    doc = re.sub(r"<title>.*?</title>", lambda _: f"<title>{html.escape(title)}</title>", doc, count=1)
+    doc = doc.replace("<head>", f'<head><meta http-equiv="Content-Security-Policy" content="{_CSP}">', 1)
+    doc = doc.replace("[16,32,96,160,196].forEach(", "[].forEach(", 1)  # the viewer's favicons from the web
+    if key:
+        js = _CAMERA_JS % {"key": json.dumps(key), "sig": json.dumps(_camera_signature(camera))}
+        doc = doc.replace("</body>", js + "</body>", 1)
+    return doc
+
 
 class Scene:
     """Meshes in one off-screen pyvista plotter, shown as a PNG in an ipywidgets.Image.
@@ -203,17 +418,35 @@ class Scene:
         Camera direction (focal point to camera) and up direction, world axes.
     css_class : str
         CSS class of the image, a stable selector for browser tests.
+    rotate : bool
+        Offer the ``picture`` / ``rotate`` toggle (see the module notes).
+    rotate_delay : float
+        Seconds without a new frame before the rotatable view is exported
+        again while the scene changes.
 
     Attributes
     ----------
     image : ipywidgets.Image
         The picture.
     widget : ipywidgets.VBox
-        The picture with buttons turning the camera about the up axis.
+        The picture (or the rotatable view), buttons turning the camera about
+        the up axis, the view toggle and a line for notes.
+    mode_toggle : ipywidgets.ToggleButtons
+        ``picture`` / ``rotate`` (CSS class ``ctkit-scene-mode``); in
+        :attr:`widget` when ``rotate`` is true.
+    rotate_view : ipywidgets.HTML
+        The rotatable view, an ``<iframe srcdoc>`` holding the vtk.js document
+        (CSS class ``ctkit-scene-rotate``); empty in picture mode.
+    note : ipywidgets.HTML
+        Why the rotatable view is not available, or what went wrong (CSS class ``ctkit-scene-note``).
     runner : MainThreadRunner
         Where :meth:`submit` sends its jobs.
     last_render_s : float or None
         Seconds the last render and PNG encoding took.
+    last_export_s : float or None
+        Seconds the last export of the rotatable view took (in the kernel).
+    exports : int
+        How many times the rotatable view was exported.
 
     Notes
     -----
@@ -221,7 +454,10 @@ class Scene:
     cell, or from a widget callback through :meth:`submit`, which hands the
     job to the main thread and keeps only the latest one queued (see the
     module notes). The plotter is made on first use, on that thread, and kept
-    until :meth:`close`.
+    until :meth:`close`. :meth:`set_mode` (or the toggle) switches to the
+    rotatable view; exports run on the main thread too, and while the scene
+    changes they wait until it has rested for ``rotate_delay`` seconds (with
+    no asyncio loop on the main thread, a script, they follow each render).
 
     Examples
     --------
@@ -230,11 +466,16 @@ class Scene:
     >>> png = scene.update({"ball": pv.Sphere(radius=5.0)})
     >>> png[:4] == b"\\x89PNG", scene.image.value == png
     (True, True)
+    >>> scene.set_mode("rotate")
+    >>> scene.mode, "<iframe" in scene.rotate_view.value
+    ('rotate', True)
+    >>> scene.set_mode("picture")
     >>> scene.close()
     """
 
     def __init__(self, *, window_size=(400, 400), background="white", styles: Mapping[str, dict] | None = None,
-                 view_vector=DEFAULT_VIEW, viewup=(0.0, 0.0, 1.0), css_class: str = "ctkit-3d-view"):
+                 view_vector=DEFAULT_VIEW, viewup=(0.0, 0.0, 1.0), css_class: str = "ctkit-3d-view",
+                 rotate: bool = True, rotate_delay: float = 0.5):
         ipw = require_ipywidgets()
         self.window_size = (int(window_size[0]), int(window_size[1]))
         self.background = background
@@ -258,7 +499,27 @@ class Scene:
         left.on_click(lambda _: self.turn(-30.0))
         right.on_click(lambda _: self.turn(30.0))
         home.on_click(lambda _: self.turn(None))
-        self.widget = ipw.VBox([self.image, ipw.HBox([left, right, home])])
+        # the rotatable view
+        self.rotate_delay = float(rotate_delay)
+        self.last_export_s: float | None = None
+        self.exports = 0
+        self._mode = "picture"
+        self._key = uuid.uuid4().hex[:16]  # names this scene's camera in the page
+        self._export_timer: asyncio.TimerHandle | None = None
+        self._export_runner = MainThreadRunner(on_error=self._on_export_error)
+        rotate_tip = "turn the view with the mouse (vtk.js in the browser)"
+        if importlib.util.find_spec("trame_vtk") is None:
+            rotate_tip = _NEEDS_TRAME_VTK
+        self.mode_toggle = ipw.ToggleButtons(options=list(MODES), value="picture", tooltips=[
+            "a picture rendered in the kernel", rotate_tip], style={"button_width": "72px"})
+        self.mode_toggle.add_class("ctkit-scene-mode")
+        self.mode_toggle.observe(self._on_mode, names="value")
+        self.rotate_view = ipw.HTML(layout=ipw.Layout(display="none"))
+        self.rotate_view.add_class("ctkit-scene-rotate")
+        self.note = ipw.HTML(layout=ipw.Layout(display="none"))
+        self.note.add_class("ctkit-scene-note")
+        buttons = [left, right, home] + ([self.mode_toggle] if rotate else [])
+        self.widget = ipw.VBox([self.image, self.rotate_view, ipw.HBox(buttons), self.note])
 
     # -- plotter ---------------------------------------------------------------------------
     @property
@@ -357,6 +618,9 @@ class Scene:
         self.image.value = png
         self.frames += 1
         self.last_render_s = time.perf_counter() - t0
+        if self._mode == "rotate":
+            self._show(rotatable=False)  # the new picture until the rotatable view follows
+            self._schedule_export()
         return png
 
     def submit(self, job: Callable[[], object]) -> None:
@@ -375,8 +639,123 @@ class Scene:
         else:
             log.error("a 3-D preview update failed: %s", exc, exc_info=exc)
 
+    # -- the rotatable view ----------------------------------------------------------------
+    @property
+    def mode(self) -> str:
+        """``"picture"`` (the PNG) or ``"rotate"`` (the vtk.js view); see :meth:`set_mode`."""
+        return self._mode
+
+    def set_mode(self, mode: str) -> None:
+        """Show the picture (``"picture"``) or the rotatable view (``"rotate"``), as the toggle does.
+
+        Switching to ``"rotate"`` exports the scene on the main thread (at once
+        when called there). When the export cannot be made (trame-vtk missing,
+        an error), :attr:`note` says why and the scene stays on the picture.
+        """
+        if mode not in MODES:
+            raise ParameterError(f"mode must be one of {', '.join(map(repr, MODES))}, got {mode!r}")
+        if self.mode_toggle.value != mode:
+            self.mode_toggle.value = mode  # calls _on_mode
+        elif mode != self._mode:
+            self._on_mode({"new": mode})
+
+    def rotate_html(self) -> str:
+        """The current scene as one offline vtk.js HTML document (see :func:`vtkjs_document`).
+
+        Reads VTK objects: call it on the main thread (:meth:`submit` a job).
+        """
+        self.plotter.renderer.ResetCameraClippingRange()
+        return vtkjs_document(self.plotter.render_window, key=self._key, title="rotatable 3-D view")
+
+    def _on_mode(self, change) -> None:
+        mode = change["new"]
+        if mode == "rotate":
+            try:
+                _vtkjs()
+            except MissingDependencyError as exc:
+                self._fall_back(str(exc))
+                return
+            self._mode = "rotate"
+            self._set_note("")
+            self._export_runner.submit(self._export_job)
+        else:
+            self._mode = "picture"
+            self._cancel_export()
+            self._show(rotatable=False)
+            self.rotate_view.value = ""  # frees the browser's WebGL context
+
+    def _fall_back(self, why: str) -> None:
+        """Back to the picture, saying why."""
+        self._mode = "picture"
+        self._cancel_export()
+        if self.mode_toggle.value != "picture":
+            self.mode_toggle.value = "picture"
+        self._show(rotatable=False)
+        self.rotate_view.value = ""
+        self._set_note(why)
+
+    def _set_note(self, text: str) -> None:
+        self.note.value = f'<span style="color:#a33">{html.escape(text)}</span>' if text else ""
+        self.note.layout.display = None if text else "none"
+
+    def _show(self, *, rotatable: bool) -> None:
+        self.image.layout.display = "none" if rotatable else None
+        self.rotate_view.layout.display = None if rotatable else "none"
+
+    def _schedule_export(self) -> None:
+        """Export once the scene rests for ``rotate_delay`` s (at once without a main-thread loop)."""
+        loop = self.runner.loop
+        if loop is None or loop.is_closed():
+            self._export_runner.submit(self._export_job)
+        elif threading.current_thread() is not threading.main_thread():
+            loop.call_soon_threadsafe(self._schedule_export)
+        else:
+            self._cancel_export()
+            self._export_timer = loop.call_later(self.rotate_delay, self._export_due)
+
+    def _export_due(self) -> None:
+        self._export_timer = None
+        self._export_runner.submit(self._export_job)
+
+    def _cancel_export(self) -> None:
+        timer, self._export_timer = self._export_timer, None
+        if timer is not None:
+            loop = self.runner.loop
+            if threading.current_thread() is threading.main_thread() or loop is None or loop.is_closed():
+                timer.cancel()
+            else:
+                loop.call_soon_threadsafe(timer.cancel)
+
+    def _export_job(self) -> None:
+        """Export the scene into :attr:`rotate_view` and show it (main thread)."""
+        if self._mode != "rotate":
+            return
+        t0 = time.perf_counter()
+        try:
+            doc = self.rotate_html()
+        except Exception as exc:  # noqa: BLE001 - shown under the view, not raised
+            log.warning("the rotatable 3-D view failed", exc_info=exc)
+            self._fall_back(f"the rotatable view failed ({type(exc).__name__}: {exc}); showing the picture")
+            return
+        w, h = self.window_size
+        frame = (f'<iframe class="ctkit-scene-frame" title="rotatable 3-D view" '
+                 f'style="width:{w}px;height:{h}px;border:0;display:block" '
+                 f'srcdoc="{html.escape(doc, quote=True)}"></iframe>')
+        if self._mode != "rotate":  # switched back meanwhile
+            return
+        if self.rotate_view.value != frame:
+            self.rotate_view.value = frame
+        self._show(rotatable=True)
+        self.exports += 1
+        self.last_export_s = time.perf_counter() - t0
+
+    def _on_export_error(self, exc: BaseException) -> None:
+        self._fall_back(f"the rotatable view failed ({type(exc).__name__}: {exc}); showing the picture")
+
     def close(self) -> None:
         """Free the plotter and its OpenGL context."""
+        self._mode = "picture"
+        self._cancel_export()
         if self._plotter is not None:
             self._plotter.close()
             self._plotter = None

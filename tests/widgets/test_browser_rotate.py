@@ -1,0 +1,179 @@
+"""End to end in a real browser: turn a SurfaceWidget's rotatable 3-D view with the mouse in JupyterLab.
+
+Same set-up as ``test_browser.py`` (its private JupyterLab fixture, Debian's
+Chromium driven by Playwright, Lab's default settings). The scene's toggle is
+switched to ``rotate`` with the widget callbacks on the kernel's subshell
+thread, so the vtk.js export is handed to the main thread. The offline vtk.js
+view must draw in its iframe, turn when the mouse drags across it, keep the
+turned camera when the surface changes, and give way to the picture again.
+Every request that leaves 127.0.0.1 is recorded and refused: none may be needed.
+"""
+
+import json
+import shutil
+import time
+from urllib.parse import urlsplit
+
+import numpy as np
+import pytest
+
+from tests.widgets.test_browser import (  # noqa: F401 - lab is a fixture
+    CHROMIUM_ARGS, KERNEL_EXEC, SUBSHELL_ROUTING, _changed, _pixels, lab)
+
+pytestmark = pytest.mark.slow
+
+CELLS = [
+    "import threading\n"
+    "from ctkit import data\n"
+    "from widgets.surface import SurfaceWidget\n"
+    "ph = data.sphere(size=(40, 40, 32), spacing=(1.0, 1.0, 1.0), radius_mm=12.0)\n"
+    "w = SurfaceWidget(ph.labels, label=1, method='taubin', n_iter=10, view_size=(480, 360))\n"
+    "export_threads = []\n"
+    "_export = w._scene.rotate_html\n"
+    "def _traced_export():\n"
+    "    export_threads.append(threading.current_thread().name)\n"
+    "    return _export()\n"
+    "w._scene.rotate_html = _traced_export\n"
+    "w",
+]
+
+REPORT = ("import json; s = w._scene; print(json.dumps({'mode': s.mode, 'exports': s.exports, "
+          "'export_s': s.last_export_s, 'threads': export_threads, 'jobs': s._export_runner.stats, "
+          "'html_bytes': len(s.rotate_view.value), 'note': s.note.value}))")
+
+FRAME = ".ctkit-scene-rotate iframe"
+
+
+def _write_notebook(path, cells) -> None:
+    nb = {
+        "nbformat": 4, "nbformat_minor": 5,
+        "metadata": {"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}},
+        "cells": [{"cell_type": "code", "id": f"c{i}", "metadata": {}, "execution_count": None, "outputs": [],
+                   "source": src} for i, src in enumerate(cells)],
+    }
+    path.write_text(json.dumps(nb))
+
+
+def _drawn(rgb: np.ndarray) -> bool:
+    """More than 2% of the pixels differ from the white background."""
+    return float((rgb.min(axis=2) < 235).mean()) > 0.02
+
+
+def _wait_drawn(page, timeout: float = 30.0) -> np.ndarray:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        frame = page.locator(FRAME)
+        if frame.count() == 1 and frame.is_visible():
+            rgb = _pixels(frame)
+            if _drawn(rgb):
+                return rgb
+        time.sleep(0.05)
+    raise AssertionError(f"the rotatable view did not draw within {timeout} s")
+
+
+def _drag(page, dx: float, dy: float) -> None:
+    box = page.locator(FRAME).bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(x, y)
+    page.mouse.down()
+    for i in range(1, 13):
+        page.mouse.move(x + dx * i / 12, y + dy * i / 12)
+        time.sleep(0.02)
+    page.mouse.up()
+
+
+def _frame_flag(page) -> str | None:
+    """``kept`` / ``kernel``: the camera the vtk.js document started from (None: not hooked yet)."""
+    frame = page.locator(FRAME).element_handle().content_frame()
+    return frame.evaluate("() => document.body && document.body.dataset.ctkitCamera || null")
+
+
+def test_rotate_the_3d_view_with_the_mouse_offline(lab):  # noqa: F811 - the fixture imported above
+    from playwright.sync_api import sync_playwright
+
+    _write_notebook(lab["root"] / "rotate.ipynb", CELLS)
+    outside: list[str] = []
+
+    def gate(route):
+        url = route.request.url
+        parts = urlsplit(url)
+        if parts.scheme in ("data", "blob", "file") or parts.hostname == "127.0.0.1":
+            route.continue_()
+        else:
+            outside.append(url)
+            route.abort()
+
+    with sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            str(lab["tmp"] / "chromium-profile"), executable_path=shutil.which("chromium"), headless=True,
+            args=CHROMIUM_ARGS, viewport={"width": 1400, "height": 1000})
+        try:
+            ctx.route("**/*", gate)
+            page = ctx.new_page()
+            page.goto(f"{lab['url']}/lab/tree/rotate.ipynb?token={lab['token']}")
+            page.wait_for_function(
+                "() => { const w = window.jupyterapp && window.jupyterapp.shell.currentWidget;"
+                " return w && w.sessionContext && w.sessionContext.session"
+                " && w.sessionContext.session.kernel && w.sessionContext.session.kernel.connectionStatus"
+                " === 'connected' && w.sessionContext.session.kernel.status === 'idle'; }",
+                timeout=60_000)
+            page.evaluate("() => window.jupyterapp.commands.execute('notebook:run-all-cells')")
+            picture = page.locator("img.ctkit-3d-view")
+            picture.wait_for(state="visible", timeout=60_000)
+            page.wait_for_function("() => { const i = document.querySelector('img.ctkit-3d-view');"
+                                   " return i && i.complete && i.naturalWidth > 0; }", timeout=30_000)
+            assert page.locator(FRAME).count() == 0  # picture mode: no vtk.js document
+
+            # the toggle's callback on the subshell thread: the export is handed to the main thread
+            assert page.evaluate(KERNEL_EXEC, SUBSHELL_ROUTING).strip() == "ok"
+            t0 = time.perf_counter()
+            page.locator(".ctkit-scene-mode button", has_text="rotate").click()
+            start = _wait_drawn(page)
+            shown_s = time.perf_counter() - t0
+            assert not picture.is_visible()
+            report = json.loads(page.evaluate(KERNEL_EXEC, REPORT))
+            assert report["mode"] == "rotate" and report["exports"] >= 1, report
+            assert report["threads"] and set(report["threads"]) == {"MainThread"}, report
+            assert report["jobs"]["dispatched"] >= 1, report
+
+            # a drag turns the view in the browser (no kernel round trip)
+            _drag(page, 140, 40)
+            end = time.monotonic() + 10
+            turned = _pixels(page.locator(FRAME))
+            while _changed(start, turned) < 0.02 and time.monotonic() < end:
+                time.sleep(0.05)
+                turned = _pixels(page.locator(FRAME))
+            assert _changed(start, turned) > 0.02, "the view did not turn under the mouse"
+            time.sleep(0.2)
+            turned = _pixels(page.locator(FRAME))
+            assert _frame_flag(page) == "kernel"
+
+            # the surface changes: the picture shows at once, the rotatable view follows, turned as the user left it
+            exports = report["exports"]
+            t1 = time.perf_counter()
+            page.evaluate(KERNEL_EXEC, "w.set_params(n_iter=40); print('ok')")
+            end = time.monotonic() + 30
+            while json.loads(page.evaluate(KERNEL_EXEC, REPORT))["exports"] == exports:
+                assert time.monotonic() < end, "the rotatable view was not exported again"
+                time.sleep(0.1)
+            again = _wait_drawn(page)
+            end = time.monotonic() + 10
+            while _frame_flag(page) is None and time.monotonic() < end:
+                time.sleep(0.05)
+            refollow_s = time.perf_counter() - t1
+            assert _frame_flag(page) == "kept"
+            again = _pixels(page.locator(FRAME))
+            assert _changed(turned, again) < _changed(start, again), "the turned camera was not kept"
+
+            # back to the picture
+            page.locator(".ctkit-scene-mode button", has_text="picture").click()
+            picture.wait_for(state="visible", timeout=20_000)
+            page.wait_for_function(f"() => !document.querySelector({json.dumps(FRAME)})", timeout=20_000)
+            final = json.loads(page.evaluate(KERNEL_EXEC, REPORT))
+            assert final["mode"] == "picture" and final["html_bytes"] == 0 and not final["note"], final
+            print(f"\nrotatable view: toggle -> drawn {shown_s:.2f} s (kernel export {report['export_s']:.2f} s, "
+                  f"{report['html_bytes'] / 1e6:.2f} MB of HTML); surface change -> re-exported and drawn "
+                  f"{refollow_s:.2f} s; requests outside 127.0.0.1: {len(outside)}")
+            assert outside == [], f"requests left the machine: {outside[:5]}"
+        finally:
+            ctx.close()
