@@ -10,15 +10,16 @@ Every request that leaves 127.0.0.1 is recorded and refused: none may be needed.
 """
 
 import json
-import shutil
 import time
 from urllib.parse import urlsplit
 
 import numpy as np
 import pytest
 
-from tests.widgets.test_browser import (  # noqa: F401 - lab is a fixture
-    CHROMIUM_ARGS, KERNEL_EXEC, SUBSHELL_ROUTING, _changed, _pixels, lab)
+from tests.widgets._browser import KERNEL_EXEC, chromium, open_in_lab, write_notebook
+from tests.widgets._browser import changed as _changed
+from tests.widgets._browser import pixels as _pixels
+from tests.widgets.test_browser import SUBSHELL_ROUTING, lab  # noqa: F401 - lab is a fixture
 
 pytestmark = pytest.mark.slow
 
@@ -42,16 +43,6 @@ REPORT = ("import json; s = w._scene; print(json.dumps({'mode': s.mode, 'exports
           "'html_bytes': len(s.rotate_view.value), 'note': s.note.value}))")
 
 FRAME = ".ctkit-scene-rotate iframe"
-
-
-def _write_notebook(path, cells) -> None:
-    nb = {
-        "nbformat": 4, "nbformat_minor": 5,
-        "metadata": {"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}},
-        "cells": [{"cell_type": "code", "id": f"c{i}", "metadata": {}, "execution_count": None, "outputs": [],
-                   "source": src} for i, src in enumerate(cells)],
-    }
-    path.write_text(json.dumps(nb))
 
 
 def _drawn(rgb: np.ndarray) -> bool:
@@ -89,9 +80,7 @@ def _frame_flag(page) -> str | None:
 
 
 def test_rotate_the_3d_view_with_the_mouse_offline(lab):  # noqa: F811 - the fixture imported above
-    from playwright.sync_api import sync_playwright
-
-    _write_notebook(lab["root"] / "rotate.ipynb", CELLS)
+    write_notebook(lab["root"] / "rotate.ipynb", CELLS)
     outside: list[str] = []
 
     def gate(route):
@@ -103,77 +92,63 @@ def test_rotate_the_3d_view_with_the_mouse_offline(lab):  # noqa: F811 - the fix
             outside.append(url)
             route.abort()
 
-    with sync_playwright() as p:
-        ctx = p.chromium.launch_persistent_context(
-            str(lab["tmp"] / "chromium-profile"), executable_path=shutil.which("chromium"), headless=True,
-            args=CHROMIUM_ARGS, viewport={"width": 1400, "height": 1000})
-        try:
-            ctx.route("**/*", gate)
-            page = ctx.new_page()
-            page.goto(f"{lab['url']}/lab/tree/rotate.ipynb?token={lab['token']}")
-            page.wait_for_function(
-                "() => { const w = window.jupyterapp && window.jupyterapp.shell.currentWidget;"
-                " return w && w.sessionContext && w.sessionContext.session"
-                " && w.sessionContext.session.kernel && w.sessionContext.session.kernel.connectionStatus"
-                " === 'connected' && w.sessionContext.session.kernel.status === 'idle'; }",
-                timeout=60_000)
-            page.evaluate("() => window.jupyterapp.commands.execute('notebook:run-all-cells')")
-            picture = page.locator("img.ctkit-3d-view")
-            picture.wait_for(state="visible", timeout=60_000)
-            page.wait_for_function("() => { const i = document.querySelector('img.ctkit-3d-view');"
-                                   " return i && i.complete && i.naturalWidth > 0; }", timeout=30_000)
-            assert page.locator(FRAME).count() == 0  # picture mode: no vtk.js document
+    with chromium(lab["tmp"] / "chromium-profile") as ctx:
+        ctx.route("**/*", gate)
+        page = open_in_lab(ctx, lab, "rotate.ipynb")
+        picture = page.locator("img.ctkit-3d-view")
+        picture.wait_for(state="visible", timeout=60_000)
+        page.wait_for_function("() => { const i = document.querySelector('img.ctkit-3d-view');"
+                               " return i && i.complete && i.naturalWidth > 0; }", timeout=30_000)
+        assert page.locator(FRAME).count() == 0  # picture mode: no vtk.js document
 
-            # the toggle's callback on the subshell thread: the export is handed to the main thread
-            assert page.evaluate(KERNEL_EXEC, SUBSHELL_ROUTING).strip() == "ok"
-            t0 = time.perf_counter()
-            page.locator(".ctkit-scene-mode button", has_text="rotate").click()
-            start = _wait_drawn(page)
-            shown_s = time.perf_counter() - t0
-            assert not picture.is_visible()
-            report = json.loads(page.evaluate(KERNEL_EXEC, REPORT))
-            assert report["mode"] == "rotate" and report["exports"] >= 1, report
-            assert report["threads"] and set(report["threads"]) == {"MainThread"}, report
-            assert report["jobs"]["dispatched"] >= 1, report
+        # the toggle's callback on the subshell thread: the export is handed to the main thread
+        assert page.evaluate(KERNEL_EXEC, SUBSHELL_ROUTING).strip() == "ok"
+        t0 = time.perf_counter()
+        page.locator(".ctkit-scene-mode button", has_text="rotate").click()
+        start = _wait_drawn(page)
+        shown_s = time.perf_counter() - t0
+        assert not picture.is_visible()
+        report = json.loads(page.evaluate(KERNEL_EXEC, REPORT))
+        assert report["mode"] == "rotate" and report["exports"] >= 1, report
+        assert report["threads"] and set(report["threads"]) == {"MainThread"}, report
+        assert report["jobs"]["dispatched"] >= 1, report
 
-            # a drag turns the view in the browser (no kernel round trip)
-            _drag(page, 140, 40)
-            end = time.monotonic() + 10
+        # a drag turns the view in the browser (no kernel round trip)
+        _drag(page, 140, 40)
+        end = time.monotonic() + 10
+        turned = _pixels(page.locator(FRAME))
+        while _changed(start, turned) < 0.02 and time.monotonic() < end:
+            time.sleep(0.05)
             turned = _pixels(page.locator(FRAME))
-            while _changed(start, turned) < 0.02 and time.monotonic() < end:
-                time.sleep(0.05)
-                turned = _pixels(page.locator(FRAME))
-            assert _changed(start, turned) > 0.02, "the view did not turn under the mouse"
-            time.sleep(0.2)
-            turned = _pixels(page.locator(FRAME))
-            assert _frame_flag(page) == "kernel"
+        assert _changed(start, turned) > 0.02, "the view did not turn under the mouse"
+        time.sleep(0.2)
+        turned = _pixels(page.locator(FRAME))
+        assert _frame_flag(page) == "kernel"
 
-            # the surface changes: the picture shows at once, the rotatable view follows, turned as the user left it
-            exports = report["exports"]
-            t1 = time.perf_counter()
-            page.evaluate(KERNEL_EXEC, "w.set_params(n_iter=40); print('ok')")
-            end = time.monotonic() + 30
-            while json.loads(page.evaluate(KERNEL_EXEC, REPORT))["exports"] == exports:
-                assert time.monotonic() < end, "the rotatable view was not exported again"
-                time.sleep(0.1)
-            again = _wait_drawn(page)
-            end = time.monotonic() + 10
-            while _frame_flag(page) is None and time.monotonic() < end:
-                time.sleep(0.05)
-            refollow_s = time.perf_counter() - t1
-            assert _frame_flag(page) == "kept"
-            again = _pixels(page.locator(FRAME))
-            assert _changed(turned, again) < _changed(start, again), "the turned camera was not kept"
+        # the surface changes: the picture shows at once, the rotatable view follows, turned as the user left it
+        exports = report["exports"]
+        t1 = time.perf_counter()
+        page.evaluate(KERNEL_EXEC, "w.set_params(n_iter=40); print('ok')")
+        end = time.monotonic() + 30
+        while json.loads(page.evaluate(KERNEL_EXEC, REPORT))["exports"] == exports:
+            assert time.monotonic() < end, "the rotatable view was not exported again"
+            time.sleep(0.1)
+        again = _wait_drawn(page)
+        end = time.monotonic() + 10
+        while _frame_flag(page) is None and time.monotonic() < end:
+            time.sleep(0.05)
+        refollow_s = time.perf_counter() - t1
+        assert _frame_flag(page) == "kept"
+        again = _pixels(page.locator(FRAME))
+        assert _changed(turned, again) < _changed(start, again), "the turned camera was not kept"
 
-            # back to the picture
-            page.locator(".ctkit-scene-mode button", has_text="picture").click()
-            picture.wait_for(state="visible", timeout=20_000)
-            page.wait_for_function(f"() => !document.querySelector({json.dumps(FRAME)})", timeout=20_000)
-            final = json.loads(page.evaluate(KERNEL_EXEC, REPORT))
-            assert final["mode"] == "picture" and final["html_bytes"] == 0 and not final["note"], final
-            print(f"\nrotatable view: toggle -> drawn {shown_s:.2f} s (kernel export {report['export_s']:.2f} s, "
-                  f"{report['html_bytes'] / 1e6:.2f} MB of HTML); surface change -> re-exported and drawn "
-                  f"{refollow_s:.2f} s; requests outside 127.0.0.1: {len(outside)}")
-            assert outside == [], f"requests left the machine: {outside[:5]}"
-        finally:
-            ctx.close()
+        # back to the picture
+        page.locator(".ctkit-scene-mode button", has_text="picture").click()
+        picture.wait_for(state="visible", timeout=20_000)
+        page.wait_for_function(f"() => !document.querySelector({json.dumps(FRAME)})", timeout=20_000)
+        final = json.loads(page.evaluate(KERNEL_EXEC, REPORT))
+        assert final["mode"] == "picture" and final["html_bytes"] == 0 and not final["note"], final
+        print(f"\nrotatable view: toggle -> drawn {shown_s:.2f} s (kernel export {report['export_s']:.2f} s, "
+              f"{report['html_bytes'] / 1e6:.2f} MB of HTML); surface change -> re-exported and drawn "
+              f"{refollow_s:.2f} s; requests outside 127.0.0.1: {len(outside)}")
+        assert outside == [], f"requests left the machine: {outside[:5]}"

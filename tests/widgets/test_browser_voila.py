@@ -13,25 +13,23 @@ browsers are never installed.
 """
 
 import json
-import os
 import re
 import secrets
 import shutil
-import signal
-import subprocess
 import sys
 import time
 import urllib.error
 import urllib.request
-from pathlib import Path
 
 import pytest
 
-from tests.widgets.test_browser import CHROMIUM_ARGS, _background_fraction, _changed, _free_port, _move_slider, _pixels
+from tests.widgets._browser import chromium, free_port, server, server_env, write_notebook
+from tests.widgets._browser import changed as _changed
+from tests.widgets._browser import pixels as _pixels
+from tests.widgets.test_browser import _background_fraction, _move_slider
 
 pytestmark = pytest.mark.slow
 
-REPO = Path(__file__).resolve().parents[2]
 
 # The report label shows what the kernel saw: the range, the callbacks' threads, the render jobs.
 THRESHOLD_CELLS = [
@@ -61,31 +59,6 @@ APP_CELLS = [
 ]
 
 
-def _write_notebook(path: Path, cells) -> None:
-    nb = {
-        "nbformat": 4, "nbformat_minor": 5,
-        "metadata": {"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}},
-        "cells": [{"cell_type": "code", "id": f"c{i}", "metadata": {}, "execution_count": None, "outputs": [],
-                   "source": src} for i, src in enumerate(cells)],
-    }
-    path.write_text(json.dumps(nb))
-
-
-def _wait_http(url: str, proc: subprocess.Popen, timeout: float, log: Path) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if proc.poll() is not None:
-            tail = log.read_text(errors="replace")[-3000:]
-            raise RuntimeError(f"Voila exited with code {proc.returncode}:\n{tail}")
-        try:
-            with urllib.request.urlopen(url, timeout=2) as r:
-                if r.status == 200:
-                    return
-        except OSError:
-            time.sleep(0.25)
-    raise TimeoutError(f"Voila did not answer {url} within {timeout} s")
-
-
 @pytest.fixture(scope="module")
 def voila(tmp_path_factory):
     """A private Voila server on 127.0.0.1 (random port, token) serving the test notebooks; killed at the end."""
@@ -94,51 +67,28 @@ def voila(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("voila")
     root = tmp / "root"
     root.mkdir()
-    _write_notebook(root / "threshold.ipynb", THRESHOLD_CELLS)
-    _write_notebook(root / "app.ipynb", APP_CELLS)
+    write_notebook(root / "threshold.ipynb", THRESHOLD_CELLS)
+    write_notebook(root / "app.ipynb", APP_CELLS)
     dirs = {k: tmp / k.lower() for k in ("JUPYTER_CONFIG_DIR", "JUPYTER_RUNTIME_DIR", "JUPYTER_DATA_DIR",
                                          "IPYTHONDIR")}
     connections = tmp / "connections"
     for d in (*dirs.values(), connections):
         d.mkdir()
-    env = dict(os.environ, **{k: str(v) for k, v in dirs.items()})
-    env.update(PYVISTA_OFF_SCREEN="true", MPLBACKEND="Agg",
-               PYTHONPATH=os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])]))
-    port, token = _free_port(), secrets.token_hex(16)
-    log_path = tmp / "voila.log"
-    log = open(log_path, "wb")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "voila", str(root), "--no-browser", "--Voila.ip=127.0.0.1", f"--Voila.port={port}",
-         "--Voila.port_retries=0", f"--Voila.token={token}", f"--Voila.root_dir={root}",
-         f"--Voila.connection_dir_root={connections}", "--VoilaConfiguration.show_tracebacks=True"],
-        cwd=root, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    env = server_env(dirs)
+    port, token = free_port(), secrets.token_hex(16)
     url = f"http://127.0.0.1:{port}"
-    try:
-        _wait_http(f"{url}/?token={token}", proc, 60, log_path)
-        yield {"url": url, "token": token, "tmp": tmp, "log": log_path}
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)  # Voila shuts its kernels down
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)  # the server's own session (start_new_session)
-                proc.wait(timeout=5)
-        log.close()
+    cmd = [sys.executable, "-m", "voila", str(root), "--no-browser", "--Voila.ip=127.0.0.1", f"--Voila.port={port}",
+           "--Voila.port_retries=0", f"--Voila.token={token}", f"--Voila.root_dir={root}",
+           f"--Voila.connection_dir_root={connections}", "--VoilaConfiguration.show_tracebacks=True"]
+    with server(cmd, cwd=root, env=env, log_path=tmp / "voila.log", ready_url=f"{url}/?token={token}",
+                what="Voila"):  # Voila shuts its kernels down on SIGTERM
+        yield {"url": url, "token": token, "tmp": tmp, "log": tmp / "voila.log"}
 
 
 @pytest.fixture
 def page(voila, tmp_path):
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        ctx = p.chromium.launch_persistent_context(
-            str(tmp_path / "chromium-profile"), executable_path=shutil.which("chromium"), headless=True,
-            args=CHROMIUM_ARGS, viewport={"width": 1400, "height": 1200})
-        try:
-            yield ctx.new_page()
-        finally:
-            ctx.close()
+    with chromium(tmp_path / "chromium-profile", viewport=(1400, 1200)) as ctx:
+        yield ctx.new_page()
 
 
 class _NoRedirect(urllib.request.HTTPRedirectHandler):

@@ -1,0 +1,160 @@
+"""What the real-browser tests share: a private Jupyter server, Debian's Chromium, pixel checks.
+
+Servers listen on 127.0.0.1 with a random port and a token, write only into
+temporary folders, and are killed (with their process group) at the end.
+Playwright drives Debian's Chromium (``shutil.which("chromium")``); its own
+browsers are never installed.
+"""
+
+import contextlib
+import io
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[2]
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+# JupyterLab: run code in the open notebook's kernel from the page, return what it printed.
+KERNEL_EXEC = """async (code) => {
+  const panel = window.jupyterapp.shell.currentWidget;
+  const kernel = panel.sessionContext.session.kernel;
+  let out = "";
+  const future = kernel.requestExecute({code, store_history: false});
+  future.onIOPub = (msg) => { if (msg.header.msg_type === "stream") out += msg.content.text; };
+  await future.done;
+  return out;
+}"""
+
+# JupyterLab: the open notebook's kernel is connected and idle.
+KERNEL_IDLE = ("() => { const w = window.jupyterapp && window.jupyterapp.shell.currentWidget;"
+               " return w && w.sessionContext && w.sessionContext.session"
+               " && w.sessionContext.session.kernel && w.sessionContext.session.kernel.connectionStatus"
+               " === 'connected' && w.sessionContext.session.kernel.status === 'idle'; }")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def write_notebook(path: Path, cells) -> None:
+    """A notebook of code cells, no outputs."""
+    nb = {
+        "nbformat": 4, "nbformat_minor": 5,
+        "metadata": {"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}},
+        "cells": [{"cell_type": "code", "id": f"c{i}", "metadata": {}, "execution_count": None, "outputs": [],
+                   "source": src} for i, src in enumerate(cells)],
+    }
+    path.write_text(json.dumps(nb))
+
+
+def server_env(dirs: dict) -> dict:
+    """The environment of a test server: its own Jupyter folders, off-screen VTK, this checkout importable."""
+    env = dict(os.environ, **{k: str(v) for k, v in dirs.items()})
+    env.update(PYVISTA_OFF_SCREEN="true", MPLBACKEND="Agg",
+               PYTHONPATH=os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    return env
+
+
+@contextlib.contextmanager
+def server(cmd, *, cwd: Path, env: dict, log_path: Path, ready_url: str, what: str, on_stop=None):
+    """Run ``cmd`` in its own session until the block ends; wait until ``ready_url`` answers 200."""
+    log = open(log_path, "wb")
+    proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        end = time.monotonic() + 60
+        while True:
+            if proc.poll() is not None:
+                tail = log_path.read_text(errors="replace")[-3000:]
+                raise RuntimeError(f"{what} exited with code {proc.returncode}:\n{tail}")
+            try:
+                with urllib.request.urlopen(ready_url, timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                if time.monotonic() > end:
+                    raise TimeoutError(f"{what} did not answer {ready_url} within 60 s") from None
+                time.sleep(0.25)
+        yield proc
+    finally:
+        if proc.poll() is None:
+            if on_stop is not None:
+                on_stop()
+            proc.send_signal(signal.SIGTERM)  # also shuts down the kernels left
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)  # the server's own session (start_new_session)
+                proc.wait(timeout=5)
+        log.close()
+
+
+def jupyterlab_command(port: int, token: str, root: Path, app_settings: Path) -> list:
+    return [sys.executable, "-m", "jupyterlab", "--ServerApp.ip=127.0.0.1", f"--ServerApp.port={port}",
+            "--ServerApp.port_retries=0", f"--IdentityProvider.token={token}", "--ServerApp.open_browser=False",
+            f"--ServerApp.root_dir={root}", f"--LabApp.app_settings_dir={app_settings}",
+            "--LabApp.expose_app_in_browser=True", "--LabApp.news_url=", "--LabApp.extension_manager=readonly",
+            "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate",
+            *(["--ServerApp.allow_root=True"] if hasattr(os, "geteuid") and os.geteuid() == 0 else [])]
+
+
+def shutdown_kernels(url: str, token: str) -> None:
+    """Shut a Jupyter server's kernels down through its REST API (each kernel runs in its own session)."""
+    try:
+        with urllib.request.urlopen(f"{url}/api/kernels?token={token}", timeout=5) as r:
+            kernels = json.load(r)
+        for k in kernels:
+            req = urllib.request.Request(f"{url}/api/kernels/{k['id']}?token={token}", method="DELETE")
+            urllib.request.urlopen(req, timeout=15).close()
+    except OSError:
+        pass  # the server's SIGTERM shuts them down too; a kernel also exits with its parent
+
+
+@contextlib.contextmanager
+def chromium(profile: Path, viewport=(1400, 1000)):
+    """A headless Debian Chromium context (Playwright)."""
+    import shutil
+
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            str(profile), executable_path=shutil.which("chromium"), headless=True, args=CHROMIUM_ARGS,
+            viewport={"width": viewport[0], "height": viewport[1]})
+        try:
+            yield ctx
+        finally:
+            ctx.close()
+
+
+def open_in_lab(ctx, lab: dict, name: str):
+    """Open notebook ``name`` of the ``lab`` fixture, wait for its kernel, run all cells; the page."""
+    page = ctx.new_page()
+    page.goto(f"{lab['url']}/lab/tree/{name}?token={lab['token']}")
+    page.wait_for_function(KERNEL_IDLE, timeout=60_000)
+    page.evaluate("() => window.jupyterapp.commands.execute('notebook:run-all-cells')")
+    return page
+
+
+def pixels(locator) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(locator.screenshot())).convert("RGB")).astype(np.int16)
+
+
+def changed(a: np.ndarray, b: np.ndarray) -> float:
+    """Fraction of pixels that differ by more than 24 grey levels in some channel."""
+    if a.shape != b.shape:
+        return 1.0
+    return float((np.abs(a - b).max(axis=2) > 24).mean())
