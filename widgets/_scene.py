@@ -198,7 +198,7 @@ class MainThreadRunner:
         """
         on_main = threading.current_thread() is threading.main_thread()
         loop = self._loop
-        if not on_main and loop is not None and not loop.is_closed():
+        if not on_main and loop is not None and not loop.is_closed() and loop.is_running():
             with self._lock:
                 if self._pending is not None:
                     self.stats["coalesced"] += 1
@@ -705,7 +705,7 @@ class Scene:
     def _schedule_export(self) -> None:
         """Export once the scene rests for ``rotate_delay`` s (at once without a main-thread loop)."""
         loop = self.runner.loop
-        if loop is None or loop.is_closed():
+        if loop is None or loop.is_closed() or not loop.is_running():  # a plain script: no loop to wait on
             self._export_runner.submit(self._export_job)
         elif threading.current_thread() is not threading.main_thread():
             loop.call_soon_threadsafe(self._schedule_export)
