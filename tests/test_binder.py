@@ -78,3 +78,14 @@ def test_start_script_sets_the_vtk_environment_and_runs_the_command(tmp_path):
 @pytest.mark.parametrize("name", ["requirements.txt", "apt.txt", "postBuild", "start"])
 def test_binder_files_exist(name):
     assert (BINDER / name).is_file()
+
+
+def test_readme_binder_badge_launches_the_source_repository_at_an_existing_notebook():
+    from urllib.parse import quote
+
+    source = _pyproject()["urls"]["Source"]
+    readme = (REPO / "README.md").read_text(encoding="utf-8")
+    m = re.search(r"\(https://mybinder\.org/v2/git/([^/]+)/HEAD\?urlpath=lab/tree/([^)\s]+)\)", readme)
+    assert m, "README has no mybinder.org badge"
+    assert m.group(1) == quote(source, safe="")
+    assert (REPO / m.group(2)).is_file()

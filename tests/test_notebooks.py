@@ -1,38 +1,95 @@
-"""Every notebook runs top to bottom headless, and none is committed with outputs."""
+"""The teaching notebooks: committed clean, parameterised alike, and run top to bottom headless.
+
+Every notebook opens with its title and then the parameters cell (tagged ``parameters``), which reads
+``CTKIT_DATA`` ("phantom" or "cranium", the real head CT) and ``CTKIT_SMALL`` ("1": small, fast sizes)
+from the environment. The slow tests run each notebook in a fresh kernel with ``CTKIT_SMALL=1``, once on
+the phantom and once on the head CT (marked ``cranium``), in a temporary working folder.
+"""
 
 import json
 import os
+import time
 from pathlib import Path
 
 import pytest
 
-NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+IDS = [p.stem for p in NOTEBOOKS]
+
+#: Lines every parameters cell holds (the convention notebooks, tests and CI share).
+PARAMETER_LINES = (
+    'DATA = os.environ.get("CTKIT_DATA", "phantom")',
+    'SMALL = os.environ.get("CTKIT_SMALL", "0") == "1"',
+)
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+def _cells(path: Path) -> list[dict]:
+    return json.loads(path.read_text(encoding="utf-8"))["cells"]
+
+
+def _source(cell: dict) -> str:
+    src = cell.get("source", "")
+    return "".join(src) if isinstance(src, list) else src
+
+
+def test_there_are_notebooks():
+    assert len(NOTEBOOKS) >= 9, [p.name for p in NOTEBOOKS]
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=IDS)
 def test_notebook_is_committed_clean(path):
     nb = json.loads(path.read_text(encoding="utf-8"))
     dirty = [i for i, c in enumerate(nb["cells"]) if c.get("outputs") or c.get("execution_count")]
     assert not dirty, f"{path.name}: cells {dirty} carry outputs; clear them before committing"
+    assert "widgets" not in nb.get("metadata", {}), f"{path.name}: saved widget state; clear it before committing"
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
-def test_notebook_runs(path, tmp_path):
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=IDS)
+def test_notebook_opens_with_its_title_then_the_parameters_cell(path):
+    cells = _cells(path)
+    assert cells and cells[0]["cell_type"] == "markdown" and _source(cells[0]).lstrip().startswith("# "), (
+        f"{path.name}: the first cell must be the title (a markdown '# ...' heading)")
+    code = [c for c in cells if c["cell_type"] == "code"]
+    assert code, f"{path.name}: no code cell"
+    first = code[0]
+    assert "parameters" in first.get("metadata", {}).get("tags", []), (
+        f"{path.name}: the first code cell must be the parameters cell, tagged 'parameters'")
+    src = _source(first)
+    missing = [line for line in PARAMETER_LINES if line not in src]
+    assert not missing, f"{path.name}: the parameters cell lacks {missing}"
+
+
+def _run(path: Path, workdir: Path, data: str, **env_extra) -> float:
+    """Execute ``path`` in a fresh kernel with CTKIT_DATA=data, CTKIT_SMALL=1; returns the seconds it took."""
     import nbformat
     from nbclient import NotebookClient
 
     nb = nbformat.read(path, as_version=4)
-    env_before = dict(os.environ)
-    os.environ["PYVISTA_OFF_SCREEN"] = "true"
-    os.environ["MPLBACKEND"] = "Agg"
-    try:
-        client = NotebookClient(nb, timeout=600, kernel_name="python3",
-                                resources={"metadata": {"path": str(tmp_path)}})
-        client.execute()
-    finally:
-        os.environ.clear()
-        os.environ.update(env_before)
+    env = dict(os.environ)
+    env.update(CTKIT_DATA=data, CTKIT_SMALL="1", PYVISTA_OFF_SCREEN="true", **env_extra)
+    # the kernel runs in a temporary folder: make the repository's packages importable from there
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
+    if not env.get("DISPLAY"):
+        env.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")  # headless rendering, no X server
+    client = NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(workdir)}})
+    t0 = time.perf_counter()
+    client.execute(env=env)  # raises CellExecutionError, with the cell and its traceback, on the first error
+    seconds = time.perf_counter() - t0
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
               if o.get("output_type") == "error"]
-    assert not errors
+    assert not errors, f"{path.name} ({data}): {errors[0].get('ename')}: {errors[0].get('evalue')}"
+    return seconds
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=IDS)
+def test_notebook_runs_on_the_phantom(path, tmp_path, record_property):
+    record_property("seconds", round(_run(path, tmp_path, "phantom"), 1))
+
+
+@pytest.mark.slow
+@pytest.mark.cranium
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=IDS)
+def test_notebook_runs_on_the_cranium(path, tmp_path, cranium_file, record_property):
+    record_property("seconds", round(_run(path, tmp_path, "cranium", CTKIT_CRANIUM=str(cranium_file)), 1))
