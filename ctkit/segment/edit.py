@@ -616,7 +616,9 @@ class EditLog:
         **params
             The operation's parameters (besides its image input), JSON-able
             values or Spheres; ``initial=True`` / ``speed=True`` refer to the
-            current labels / speed image.
+            current labels / speed image. A recorded step's parameters
+            (``step["params"]`` of another log, as stored in its JSON) are
+            accepted as they are: ``log.apply(step["op"], **step["params"])``.
         """
         reg = _registry()
         if op not in reg:
@@ -631,9 +633,10 @@ class EditLog:
             if k in _IMAGE_PARAMS:
                 if isinstance(v, sitk.Image):
                     raise ParameterError(f"{op}: pass {k}=True to use the log's current image, not an image")
-                record[k] = {"__slot__": ("labels" if k == "initial" else "speed")} if v is True else None
+                recorded = isinstance(v, Mapping) and "__slot__" in v
+                record[k] = {"__slot__": ("labels" if k == "initial" else "speed")} if v is True or recorded else None
             else:
-                record[k] = _encode(v)
+                record[k] = _encode(_decode(v))  # recorded values ({"__sphere__": ...}) come back as they were
         result = self._run(op, _decode(record))
         self.steps.append({"op": op, "params": record})
         return result

@@ -135,6 +135,21 @@ def test_edit_log_replays_bit_for_bit(tmp_path):
         EditLog.load(path).replay(other)
 
 
+def test_recorded_steps_can_be_applied_one_by_one_to_a_new_log():
+    vol = _ball_ct()
+    log = EditLog(vol)
+    log.intensity_region(lower=662, upper=3071, smoothness=50)
+    log.region_competition(seeds=[Sphere((12.0, 12.0, 12.0), 2.0)])
+    log.paint(center_mm=(12.0, 12.0, 20.0), radius_mm=1.5, label=1)
+    log.region_competition(seeds=[Sphere((12.0, 12.0, 12.0), 1.0)], initial=True, n_iter=5)
+    steps = json.loads(json.dumps(log.to_dict()))["steps"]  # as stored in the JSON file
+    again = EditLog(vol)
+    for step in steps:
+        again.apply(step["op"], **step["params"])
+    assert again.steps == log.steps
+    np.testing.assert_array_equal(sitk.GetArrayFromImage(again.labels), sitk.GetArrayFromImage(log.labels))
+
+
 def test_edit_log_refuses_unreplayable_steps(tmp_path):
     log = EditLog(_ball_ct())
     log.intensity_region(lower=662)
