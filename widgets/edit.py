@@ -8,7 +8,6 @@ beyond ipympl, which the ``widgets`` extra installs.
 
 from __future__ import annotations
 
-import base64
 import contextlib
 import html
 import io
@@ -22,11 +21,12 @@ import numpy as np
 import SimpleITK as sitk
 
 from ctkit.convert import array_to_image, geometry, image_to_array, index_to_world, same_grid, world_to_index
-from ctkit.errors import CTKitError, MissingDependencyError, ParameterError
-from ctkit.render import WINDOWS
+from ctkit.errors import CTKitError, ParameterError
 from ctkit.segment import EditLog
 
-from ._deps import require_ipywidgets
+from ._checks import check_fraction, check_positive, check_slice, check_window
+from ._deps import require_ipympl, require_ipywidgets
+from ._pictures import mime_bundle
 from .viewer import LABEL_COLOURS, PLANES, plane_of, window_to_uint8
 from ._quiet import QuietControls
 
@@ -34,16 +34,6 @@ __all__ = ["EditWidget", "SliceCanvas", "slice_rgb", "plane_to_index", "index_to
 
 MODES = ("paint", "erase")
 BRUSHES = ("disc", "ball")
-
-
-def _require_ipympl():
-    try:
-        import ipympl.backend_nbagg  # noqa: F401
-    except ImportError:  # pragma: no cover - depends on the environment
-        raise MissingDependencyError(
-            "drawing on slices with the mouse needs ipympl: pip install 'ctkit-fe[widgets]'"
-        ) from None
-    return ipympl.backend_nbagg
 
 
 # --------------------------------------------------------------------------- plane geometry
@@ -97,40 +87,6 @@ def slice_rgb(grey: np.ndarray, labels_plane: np.ndarray | None = None, *, opaci
     return rgb
 
 
-def _window(window) -> tuple[float, float]:
-    if isinstance(window, str):
-        if window not in WINDOWS:
-            raise ParameterError(f"window {window!r} unknown; use one of {sorted(WINDOWS)} or (level, width)")
-        return tuple(float(v) for v in WINDOWS[window])
-    try:
-        level, width = (float(v) for v in window)
-    except (TypeError, ValueError):
-        raise ParameterError(f"window must be a preset name or (level, width) in HU, got {window!r}") from None
-    if not (math.isfinite(level) and math.isfinite(width)) or width <= 0:
-        raise ParameterError(f"window width must be a positive number of HU, got {window!r}")
-    return level, width
-
-
-def _fraction(value, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a number in 0..1, got {value!r}") from None
-    if not 0.0 <= v <= 1.0:
-        raise ParameterError(f"{name} must be in 0..1, got {value!r}")
-    return v
-
-
-def _positive(value, name: str, unit: str = "mm") -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a positive number of {unit}, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise ParameterError(f"{name} must be a positive number of {unit}, got {value!r}")
-    return v
-
-
 def _close_all(widget) -> None:
     stack = [widget]
     while stack:
@@ -148,7 +104,7 @@ def _canvas_class():
     """ipympl's Canvas with drawing serialised by a lock (updates may come from several threads)."""
     global _CANVAS_CLASS
     if _CANVAS_CLASS is None:
-        backend = _require_ipympl()
+        backend = require_ipympl()
 
         class _LockedCanvas(backend.Canvas):
             def draw(self):
@@ -195,7 +151,7 @@ class SliceCanvas:
     """
 
     def __init__(self, *, size_px: int = 420, css_class: str = "ctkit-slice-canvas"):
-        backend = _require_ipympl()
+        backend = require_ipympl()
         from matplotlib.figure import Figure
         from matplotlib.patches import Circle
 
@@ -343,6 +299,55 @@ class SliceCanvas:
         self.widget.close()
 
 
+# --------------------------------------------------------------------------- slice view parameters
+
+
+def _widen_to(slider, value) -> None:
+    """Set ``slider`` to ``value``, widening its range to hold it."""
+    slider.max = max(slider.max, value)
+    slider.min = min(slider.min, value)
+    slider.value = value
+
+
+class _SliceParams:
+    """Mixin of the widgets with a slice view: its ``plane``, ``index``, ``window`` and ``opacity`` parameters.
+
+    The widget has ``_geom`` (the volume's geometry), ``_w_plane`` (the plane
+    control), ``_w_slice`` (the slice slider), ``_window``, ``_opacity`` and
+    ``_ready`` (False until its constructor has set the parameters).
+    """
+
+    def _n_slices(self, plane: str) -> int:
+        nx, ny, nz = self._geom.size
+        return {"axial": nz, "coronal": ny, "sagittal": nx}[plane]
+
+    def _check_slice_params(self, plane, index, window, opacity):
+        """(plane, its slice count, slice index, window, opacity) of ``set_params``, checked; None: unchanged."""
+        new_plane, n, index = check_slice(plane, index, shown=self._w_plane.value, ready=self._ready,
+                                          n_slices=self._n_slices)
+        if window is not None:
+            window = check_window(window)
+        if opacity is not None:
+            opacity = check_fraction(opacity, "opacity")
+        return new_plane, n, index, window, opacity
+
+    def _set_slice_params(self, plane, n, index, window, opacity) -> None:
+        """Set what :meth:`_check_slice_params` gave (in the widget's quiet block)."""
+        self._w_plane.value = plane
+        self._w_slice.max = n - 1
+        if index is not None:
+            self._w_slice.value = int(index)
+        if window is not None:
+            self._window = window
+            self._window_changed()
+        if opacity is not None:
+            self._opacity = opacity
+
+    def _window_changed(self) -> None:
+        """Forget the grey slices drawn with the old window."""
+        self._grey_cache.clear()
+
+
 # --------------------------------------------------------------------------- edit widget
 
 def _count_labels(image: sitk.Image) -> dict[int, int]:
@@ -366,7 +371,7 @@ class _Change:
         self.op, self.idx, self.old, self.new, self.steps = op, idx, old, new, steps
 
 
-class EditWidget(QuietControls):
+class EditWidget(_SliceParams, QuietControls):
     """Paint and erase a label map on a slice with a brush; undo, redo, interpolate between slices.
 
     Every change runs through an :class:`ctkit.segment.EditLog` (exposed as
@@ -525,7 +530,7 @@ class EditWidget(QuietControls):
         self._w_status.add_class("ctkit-edit-status")
         self._canvas = SliceCanvas(size_px=canvas_px, css_class="ctkit-edit-canvas")
         self._canvas.on_mouse(self._on_mouse)
-        self._window = _window("bone")
+        self._window = check_window("bone")
         self._opacity = 0.45
 
         for w in (self._w_mode, self._w_brush, self._w_label, self._w_radius):
@@ -570,44 +575,22 @@ class EditWidget(QuietControls):
                     or not 1 <= int(label) <= self._max_value:
                 raise ParameterError(f"label must be a whole number 1..{self._max_value}, got {label!r}")
         if radius_mm is not None:
-            radius_mm = _positive(radius_mm, "radius_mm")
+            radius_mm = check_positive(radius_mm, "radius_mm")
         if mode is not None and mode not in MODES:
             raise ParameterError(f"mode {mode!r} unknown; use one of {MODES}")
         if brush is not None and brush not in BRUSHES:
             raise ParameterError(f"brush {brush!r} unknown; use one of {BRUSHES}")
-        if plane is not None and plane not in PLANES:
-            raise ParameterError(f"plane {plane!r} unknown; use one of {PLANES}")
-        new_plane = plane if plane is not None else self._w_plane.value
-        n = self._n_slices(new_plane)
-        if index is None and plane is not None and (plane != self._w_plane.value or not self._ready):
-            index = n // 2
-        if index is not None:
-            if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= int(index) < n:
-                raise ParameterError(f"slice index {index!r} outside 0..{n - 1} for the {new_plane} plane")
-        if window is not None:
-            window = _window(window)
-        if opacity is not None:
-            opacity = _fraction(opacity, "opacity")
+        view = self._check_slice_params(plane, index, window, opacity)
         with self._lock, self._quiet():
             if label is not None:
                 self._w_label.value = int(label)
             if radius_mm is not None:
-                self._w_radius.max = max(self._w_radius.max, radius_mm)
-                self._w_radius.min = min(self._w_radius.min, radius_mm)
-                self._w_radius.value = radius_mm
+                _widen_to(self._w_radius, radius_mm)
             if mode is not None:
                 self._w_mode.value = mode
             if brush is not None:
                 self._w_brush.value = brush
-            self._w_plane.value = new_plane
-            self._w_slice.max = n - 1
-            if index is not None:
-                self._w_slice.value = int(index)
-            if window is not None:
-                self._window = window
-                self._grey_cache.clear()
-            if opacity is not None:
-                self._opacity = opacity
+            self._set_slice_params(*view)
         self._update_swatch()
         self.refresh()
 
@@ -783,10 +766,6 @@ class EditWidget(QuietControls):
         _close_all(self.widget)
 
     # -- internals ----------------------------------------------------------------------------
-    def _n_slices(self, plane: str) -> int:
-        nx, ny, nz = self._geom.size
-        return {"axial": nz, "coronal": ny, "sagittal": nx}[plane]
-
     def _tool(self, *, mode=None, radius_mm=None, label=None, brush=None) -> dict:
         p = self.get_params()
         mode = p["mode"] if mode is None else mode
@@ -795,7 +774,7 @@ class EditWidget(QuietControls):
         brush = p["brush"] if brush is None else brush
         if brush not in BRUSHES:
             raise ParameterError(f"brush {brush!r} unknown; use one of {BRUSHES}")
-        r = p["radius_mm"] if radius_mm is None else _positive(radius_mm, "radius_mm")
+        r = p["radius_mm"] if radius_mm is None else check_positive(radius_mm, "radius_mm")
         lab = p["label"] if label is None else label
         if isinstance(lab, bool) or not isinstance(lab, (int, np.integer)) or not 1 <= int(lab) <= self._max_value:
             raise ParameterError(f"label must be a whole number 1..{self._max_value}, got {lab!r}")
@@ -968,8 +947,6 @@ class EditWidget(QuietControls):
         self._w_cursor.value = f"voxel ({i}, {j}, {k}): {int(self._arr[k, j, i])} HU"
 
     def _repr_mimebundle_(self, **kwargs):
-        bundle = self.widget._repr_mimebundle_(**kwargs) or {}
-        bundle["image/png"] = base64.b64encode(self.png()).decode("ascii")
         p = self.get_params()
-        bundle["text/plain"] = f"EditWidget(label={p['label']}, radius_mm={p['radius_mm']:g}, edits={self.log.n_edits})"
-        return bundle
+        text = f"EditWidget(label={p['label']}, radius_mm={p['radius_mm']:g}, edits={self.log.n_edits})"
+        return mime_bundle(self, text, **kwargs)

@@ -3,7 +3,6 @@ histogram and the mesh coloured by E, and a CalculiX compression test showing vo
 
 from __future__ import annotations
 
-import base64
 import html
 import io
 import logging
@@ -21,23 +20,13 @@ from ctkit.errors import CTKitError, CTKitWarning, ParameterError
 from ctkit.fe import compression_test
 from ctkit.material import DENSITY_KINDS, LAWS, Calibration, law as get_law, map_material
 
+from ._checks import check_choice, check_known, check_number, check_whole
 from ._deps import require_ipywidgets
-from ._quiet import QuietControls
+from ._jobs import JobWidget, classed, view_job
 from ._scene import Scene
 from .edit import _close_all
-from .mesh import (
-    CLIP_KEYS,
-    CutControls,
-    Cutter,
-    _choice,
-    _figure_png,
-    _number,
-    _unknown,
-    _whole,
-    add_colour_bar,
-    aim_camera,
-    check_clip,
-)
+from ._pictures import figure_png, mime_bundle, text_png, tiles_png
+from .mesh import CLIP_KEYS, CutControls, Cutter, _CutView, check_clip
 
 __all__ = ["MaterialWidget", "CALIBRATIONS", "METHODS", "SUPPORTS", "COLOR_BY"]
 
@@ -91,7 +80,7 @@ def _phantom_text(rows) -> str:
     return "\n".join(" ".join(f"{v:g}" for v in r) for r in rows or [])
 
 
-class MaterialWidget(QuietControls):
+class MaterialWidget(JobWidget, _CutView):
     """Map CT intensity to an elastic modulus per element and compress the model in CalculiX.
 
     Wraps :func:`ctkit.material.map_material` (HU -> density calibration,
@@ -149,7 +138,8 @@ class MaterialWidget(QuietControls):
     Attributes
     ----------
     widget : ipywidgets.VBox
-        The controls and views.
+        The 3-D view with its colouring and cut controls, the material and
+        test controls beside it, the E histogram and the read-out below.
     last_update : dict
         Timings (s) of the latest update: ``map_s`` (0 when reused), ``render_s``, ``update_s``.
 
@@ -190,24 +180,22 @@ class MaterialWidget(QuietControls):
         import pyvista as pv
         import SimpleITK as sitk
 
+        self._init_job()
         if not isinstance(mesh, pv.UnstructuredGrid) or mesh.n_cells == 0:
             raise ParameterError(f"mesh must be a non-empty pyvista.UnstructuredGrid of tetrahedra, "
                                  f"got {type(mesh).__name__}")
         if not isinstance(ct_image, sitk.Image):
             raise ParameterError(f"ct_image must be the CT as a SimpleITK.Image (HU), got {type(ct_image).__name__}")
-        lo_e, hi_e = (_number(v, "e_range", lo=0.0, lo_open=True, unit=" MPa") for v in e_range)
+        lo_e, hi_e = (check_number(v, "e_range", lo=0.0, lo_open=True, unit=" MPa") for v in e_range)
         if not hi_e > lo_e:
             raise ParameterError(f"e_range must be (low, high) MPa with low < high, got {e_range!r}")
         if n_samples is not None:
-            n_samples = _whole(n_samples, "n_samples", 1, 512)
+            n_samples = check_whole(n_samples, "n_samples", 1, 512)
         self.mesh = mesh
         self.ct = ct_image
         self.n_samples = n_samples
         self.threads = threads
         self.timeout = timeout
-        self._lock = threading.RLock()
-        self._tls = threading.local()
-        self._observers: list = []
         self._params = dict(_DEFAULTS)
         self._materials: dict = {}  # material key -> (mapped mesh, calibration, warning text); a few kept
         self._phantom_fits: dict = {}
@@ -216,17 +204,8 @@ class MaterialWidget(QuietControls):
         self._fe_key = None
         self._fe_cutter = None
         self._cutters: dict = {}
-        self._state = "idle"
-        self._error = ""
         self._warning = ""
-        self._thread: threading.Thread | None = None
         self._ticker_stop = threading.Event()
-        self._view_pending = False
-        self._pending_job = None
-        self._framed = None
-        self._bar = None
-        self._closed = False
-        self._run_t0 = 0.0
         self.last_update: dict = {}
         self.last_run: dict = {}
 
@@ -262,26 +241,11 @@ class MaterialWidget(QuietControls):
         self._w["supports"].style.button_width = "90px"
         self._cut = CutControls(prefix="material", style=st)
         self._w.update(self._cut.controls)
-        for key, w in self._w.items():
-            if not key.startswith("clip_"):
-                w.add_class(f"ctkit-material-{key.replace('_', '-')}")
-            w.observe(partial(self._on_control, key), names="value")
-        self._w_run = ipw.Button(description="Run compression test", icon="play", button_style="success",
-                                 layout=ipw.Layout(width="200px"))
-        self._w_run.add_class("ctkit-material-run")
-        self._w_progress = ipw.FloatProgress(value=0.0, min=0.0, max=1.0, layout=ipw.Layout(width="180px"))
-        self._w_progress.add_class("ctkit-material-progress")
-        self._w_status = ipw.HTML()
-        self._w_status.add_class("ctkit-material-status")
-        self._w_error = ipw.HTML()
-        self._w_error.add_class("ctkit-material-error")
-        self._w_readout = ipw.HTML()
-        self._w_readout.add_class("ctkit-material-readout")
-        self._w_stiffness = ipw.HTML()
-        self._w_stiffness.add_class("ctkit-material-stiffness")
-        self._w_hist = ipw.Image(format="png")
-        self._w_hist.add_class("ctkit-material-histogram")
-        self._w_run.on_click(lambda _: self._guarded(self.run))
+        self._wire_controls("material")
+        self._job_controls(ipw, "material", run="Run compression test", run_width="200px", progress_width="180px")
+        self._w_readout = classed(ipw.HTML(), "ctkit-material-readout")
+        self._w_stiffness = classed(ipw.HTML(), "ctkit-material-stiffness")
+        self._w_hist = classed(ipw.Image(format="png"), "ctkit-material-histogram")
 
         styles = {}
         for name, (_, cmap, logs) in _SCALARS.items():
@@ -307,7 +271,7 @@ class MaterialWidget(QuietControls):
                         supports=supports, color_by=color_by, clip_axis=clip_axis, clip_position=clip_position,
                         clip_mode=clip_mode, clip_invert=clip_invert)
         self._show_status()
-        self._request_update()
+        self._request_view()
 
     # -- parameters ---------------------------------------------------------------------------
     def get_params(self) -> dict:
@@ -332,7 +296,7 @@ class MaterialWidget(QuietControls):
             An unknown parameter or a bad value (the message names it), or
             ``calibration="phantom"`` without ``phantom`` inserts.
         """
-        _unknown(params, _DEFAULTS, "MaterialWidget")
+        check_known(params, _DEFAULTS, "MaterialWidget")
         new = {k: self._check(k, v) for k, v in params.items()}
         with self._lock:
             merged = {**self._params, **new}
@@ -347,7 +311,7 @@ class MaterialWidget(QuietControls):
         changed = {k for k in new if now[k] != old[k]}
         if not changed:
             return
-        self._request_update()
+        self._request_view()
         self._show_status()
         self._notify("params", old, now)
 
@@ -356,32 +320,32 @@ class MaterialWidget(QuietControls):
         if key in CLIP_KEYS:
             return check_clip(key, value)
         if key == "calibration":
-            return _choice(value, key, CALIBRATIONS)
+            return check_choice(value, key, CALIBRATIONS)
         if key == "slope":
-            return _number(value, key, lo=0.0, lo_open=True, unit=" g/cm^3 per HU")
+            return check_number(value, key, lo=0.0, lo_open=True, unit=" g/cm^3 per HU")
         if key == "intercept":
-            return _number(value, key, unit=" g/cm^3")
+            return check_number(value, key, unit=" g/cm^3")
         if key == "density":
-            return _choice(value, key, DENSITY_KINDS)
+            return check_choice(value, key, DENSITY_KINDS)
         if key == "phantom":
             rows = _phantom_rows(value)
             return None if rows is None else tuple(tuple(r) for r in rows)
         if key == "law":
-            return _choice(value, key, tuple(LAWS))
+            return check_choice(value, key, tuple(LAWS))
         if key == "method":
-            return _choice(value, key, METHODS)
+            return check_choice(value, key, METHODS)
         if key == "n_bins":
-            return _whole(value, key, 0, 10000)
+            return check_whole(value, key, 0, 10000)
         if key == "axis":
-            return _choice(value, key, ("x", "y", "z"))
+            return check_choice(value, key, ("x", "y", "z"))
         if key == "strain":
-            return _number(value, key, lo=0.0, lo_open=True, hi=0.5)
+            return check_number(value, key, lo=0.0, lo_open=True, hi=0.5)
         if key == "slab_mm":
-            return _number(value, key, lo=0.0, lo_open=True, unit=" mm")
+            return check_number(value, key, lo=0.0, lo_open=True, unit=" mm")
         if key == "supports":
-            return _choice(value, key, SUPPORTS)
+            return check_choice(value, key, SUPPORTS)
         if key == "color_by":
-            return _choice(value, key, COLOR_BY)
+            return check_choice(value, key, COLOR_BY)
         raise KeyError(key)
 
     def observe(self, handler) -> None:
@@ -392,10 +356,6 @@ class MaterialWidget(QuietControls):
         Handlers may run on a widget callback thread or the solver thread.
         """
         self._observers.append(handler)
-
-    def unobserve(self, handler) -> None:
-        """Stop calling ``handler``."""
-        self._observers.remove(handler)
 
     # -- results ------------------------------------------------------------------------------
     @property
@@ -450,34 +410,10 @@ class MaterialWidget(QuietControls):
                 return
             p = dict(self._params)
             key = self._key_fe(p)
-            self._error = ""
-            self._w_error.value = ""
-            self._run_t0 = time.perf_counter()
-            with self._quiet():
-                self._w_progress.value = 0.02
-                self._w_progress.bar_style = ""
-            self._set_state("running")
+            self._begin_run(0.02)
         self._ticker_stop.clear()
         threading.Thread(target=self._tick, name="ctkit-fe-progress", daemon=True).start()
-        if blocking:
-            try:
-                self._solve(p, key, raise_errors=True)
-            finally:
-                self._flush()
-        else:
-            self._thread = threading.Thread(target=self._solve, args=(p, key), name="ctkit-fe", daemon=True)
-            self._thread.start()
-
-    def wait(self, timeout: float | None = None) -> bool:
-        """Wait for a running compression test; False on timeout. On the main thread it also
-        renders a 3-D update left waiting."""
-        t = self._thread
-        if t is not None:
-            t.join(timeout)
-            if t.is_alive():
-                return False
-        self._flush()
-        return True
+        self._launch(partial(self._solve, p, key, raise_errors=blocking), blocking=blocking, name="ctkit-fe")
 
     def preview_png(self) -> bytes:
         """PNG of the 3-D view as last rendered."""
@@ -489,32 +425,14 @@ class MaterialWidget(QuietControls):
 
     def png(self) -> bytes:
         """One static picture: the 3-D view and the E histogram, with the read-outs below."""
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
         from PIL import Image
 
-        view = Image.open(io.BytesIO(self.preview_png())).convert("RGB")
-        tiles = [view]
-        if self._w_hist.value:
-            tiles.append(Image.open(io.BytesIO(self._w_hist.value)).convert("RGB"))
-        width = sum(t.width for t in tiles)
+        top = [self.preview_png()] + ([self._w_hist.value] if self._w_hist.value else [])
+        width = sum(Image.open(io.BytesIO(b)).width for b in top)
         text = "\n".join(s for s in (self._readout_text(html_out=False), self._fe_text(html_out=False)) if s)
         text = "\n".join(textwrap.fill(line, max(40, int(width / 7.0)), subsequent_indent="    ")
                          for line in text.splitlines())
-        n = text.count("\n") + 1
-        fig = Figure(figsize=(width / 100, 0.16 * n + 0.2), dpi=100)
-        FigureCanvasAgg(fig)
-        fig.text(0.01, 0.5, text, va="center", fontsize=8, family="monospace")
-        below = Image.open(io.BytesIO(_figure_png(fig))).convert("RGB")
-        out = Image.new("RGB", (width, max(t.height for t in tiles) + below.height), "white")
-        x = 0
-        for t in tiles:
-            out.paste(t, (x, 0))
-            x += t.width
-        out.paste(below, (0, max(t.height for t in tiles)))
-        buf = io.BytesIO()
-        out.save(buf, format="PNG")
-        return buf.getvalue()
+        return tiles_png([top, [text_png(text, width)]])
 
     def close(self) -> None:
         """Free the 3-D plotter and close the ipywidgets (a running test finishes unseen)."""
@@ -605,7 +523,7 @@ class MaterialWidget(QuietControls):
         ax.set_ylabel("elements", fontsize=8)
         ax.tick_params(labelsize=7)
         fig.subplots_adjust(left=0.14, right=0.97, bottom=0.18, top=0.88)
-        return _figure_png(fig)
+        return figure_png(fig)
 
     def _readout_text(self, *, html_out: bool) -> str:
         hit = self._materials.get(self._shown_key) if self._shown_key is not None else None
@@ -657,27 +575,6 @@ class MaterialWidget(QuietControls):
         self._w["phantom"].disabled = c != "phantom"
         self._cut.show(p, self._cutters.get("material"))
 
-    def _set_state(self, state: str) -> None:
-        old, self._state = self._state, state
-        self._w_run.disabled = state == "running"
-        self._show_status()
-        if old != state:
-            self._notify("state", old, state)
-
-    def _notify(self, name, old, new) -> None:
-        for h in list(self._observers):
-            h({"name": name, "old": old, "new": new, "owner": self})
-
-    def _guarded(self, fn) -> None:
-        try:
-            fn()
-        except CTKitError as exc:
-            self._show_error(exc)
-
-    def _show_error(self, exc) -> None:
-        self._error = str(exc)
-        self._w_error.value = f"<span style='color:#b00'>{html.escape(self._error)}</span>"
-
     def _show_status(self) -> None:
         if self._state == "running":
             return
@@ -711,10 +608,7 @@ class MaterialWidget(QuietControls):
                                    timeout=self.timeout)
         except Exception as exc:  # noqa: BLE001 - shown; raised to a blocking caller, logged on the thread
             self._ticker_stop.set()
-            with self._lock:
-                self._show_error(exc if isinstance(exc, CTKitError) else f"{type(exc).__name__}: {exc}")
-                self._w_progress.bar_style = "danger"
-                self._set_state("failed")
+            self._end_run("failed", "danger", error=exc)
             if raise_errors:
                 raise
             if not isinstance(exc, CTKitError):
@@ -730,32 +624,11 @@ class MaterialWidget(QuietControls):
             self._params["color_by"] = "von_mises"
             with self._quiet():
                 self._sync()
-            self._w_progress.value = 1.0
-            self._w_progress.bar_style = "success"
-            self._set_state("done")
+            self._end_run("done", "success")
         self._notify("fe_result", None, float(res.stiffness_N_per_mm))
         if old["color_by"] != "von_mises":
             self._notify("params", old, self.get_params())
-        self._request_update()
-
-    def _request_update(self) -> None:
-        on_main = threading.current_thread() is threading.main_thread()
-        if self._state == "running":
-            self._view_pending = True
-            return
-        if not on_main and self._scene.runner.loop is None:
-            self._pending_job = self._update_job  # no kernel loop to hand it to: rendered by wait()
-            return
-        self._view_pending = False
-        self._scene.submit(self._update_job)
-
-    def _flush(self) -> None:
-        if threading.current_thread() is not threading.main_thread():
-            return
-        if self._pending_job is not None or self._view_pending:
-            self._pending_job = None
-            self._view_pending = False
-            self._scene.submit(self._update_job)
+        self._request_view()
 
     def _cutter(self, name: str, grid) -> Cutter:
         c = self._cutters.get(name)
@@ -763,12 +636,8 @@ class MaterialWidget(QuietControls):
             c = self._cutters[name] = Cutter(grid)
         return c
 
-    def _update_job(self) -> None:
-        if self._closed:
-            return
-        if self._state == "running":
-            self._view_pending = True
-            return
+    @view_job
+    def _view_job(self) -> None:
         t0 = time.perf_counter()
         with self._lock:
             p = dict(self._params)
@@ -778,8 +647,7 @@ class MaterialWidget(QuietControls):
             except CTKitError as exc:
                 self._show_error(exc)
                 return
-            self._error = ""
-            self._w_error.value = ""
+            self._clear_error()
             if key != self._shown_key:
                 self._w_hist.value = self._histogram(mapped)
                 self._shown_key = key
@@ -802,13 +670,7 @@ class MaterialWidget(QuietControls):
             if cut.n_cells:
                 cut.set_active_scalars(colour, preference="point" if colour == "von_mises" else "cell")
             scene = self._scene
-            pl = scene.plotter
-            frame = (tuple(cutter.bounds), p["clip_axis"], p["clip_mode"], p["clip_invert"])
-            if frame != self._framed:
-                if self._framed is None or self._framed[0] != frame[0]:
-                    scene.set_bounds(cutter.bounds)
-                aim_camera(pl, cutter.bounds, axis=p["clip_axis"], mode=p["clip_mode"], invert=p["clip_invert"])
-                self._framed = frame
+            self._frame((tuple(cutter.bounds), p["clip_axis"], p["clip_mode"], p["clip_invert"]), cutter.bounds, p)
             if colour == "von_mises":
                 vm = np.asarray(grid.point_data["von_mises"], float)
                 vm = vm[np.isfinite(vm)]
@@ -819,13 +681,8 @@ class MaterialWidget(QuietControls):
                 actor = scene._actors.get("von_mises")
                 if actor is not None:
                     actor.mapper.scalar_range = clim
-            fresh = colour not in scene._actors
-            if not fresh:
-                self._colour_bar(colour)
-            scene.update({name: (cut if name == colour else None) for name in _SCALARS})
-            if fresh:
-                self._colour_bar(colour)
-                scene.render()
+            self._show_meshes({name: (cut if name == colour else None) for name in _SCALARS}, colour,
+                              partial(self._colour_bar, colour))
             self._w_status.value += f"; {note}" if note else ""
             if warn:
                 self._w_status.value += f"; <span style='color:#a60'>{html.escape(warn)}</span>"
@@ -833,34 +690,16 @@ class MaterialWidget(QuietControls):
         self.last_update.update(render_s=scene.last_render_s, update_s=t1 - t0, shown=colour, done=t1)
 
     def _colour_bar(self, colour: str) -> None:
-        pl = self._scene.plotter
-        actor = self._scene._actors.get(colour)
-        title = _SCALARS[colour][0]
-        if self._bar is not None and (self._bar[0] != title or self._bar[1] is not actor):
-            pl.remove_scalar_bar(self._bar[0], render=False)
-            self._bar = None
-        if actor is not None and self._bar is None:
-            add_colour_bar(pl, title, actor, fmt="%.3g")
-            self._bar = (title, actor)
+        self._set_colour_bar(_SCALARS[colour][0], self._scene._actors.get(colour), fmt="%.3g")
 
     # -- callbacks (any thread) ------------------------------------------------------------------
-    def _on_control(self, key, change) -> None:
-        if self._updating:
-            return
-        value = change["new"]
+    def _control_value(self, key: str, value):
         if key == "phantom":
-            value = value if value.strip() else None
-        try:
-            self.set_params(**{key: value})
-        except CTKitError as exc:
-            with self._lock, self._quiet():
-                self._sync()
-            self._show_error(exc)
+            return value if value.strip() else None
+        return value
 
     def _repr_mimebundle_(self, **kwargs):
-        bundle = self.widget._repr_mimebundle_(**kwargs) or {}
-        bundle["image/png"] = base64.b64encode(self.png()).decode("ascii")
         p = self._params
         stiff = f", stiffness {self._fe.stiffness_N_per_mm:.4g} N/mm" if self._fe is not None else ""
-        bundle["text/plain"] = f"MaterialWidget(law={p['law']!r}, calibration={p['calibration']!r}{stiff})"
-        return bundle
+        return mime_bundle(self, f"MaterialWidget(law={p['law']!r}, calibration={p['calibration']!r}{stiff})",
+                           **kwargs)

@@ -8,9 +8,7 @@ widget that shows a volume mesh (also :mod:`widgets.material`).
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 import logging
 import math
 import textwrap
@@ -23,8 +21,10 @@ import numpy as np
 from ctkit.errors import CTKitError, ParameterError
 from ctkit.mesh import PRESETS, MeshingCancelled, check_mesh, part_names, tetrahedralize
 
+from ._checks import check_choice, check_known, check_number, check_whole
 from ._deps import require_ipywidgets
-from ._quiet import QuietControls
+from ._jobs import JobWidget, classed, view_job
+from ._pictures import figure_png, mime_bundle, text_png, tiles_png
 from ._scene import DEFAULT_VIEW, Scene
 from .edit import _close_all
 
@@ -76,43 +76,14 @@ _MAX_MARKERS = 2000
 # =========================================================================== validation
 
 
-def _number(value, name: str, *, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
-            unit: str = "") -> float:
-    """A finite number within the bounds, or a ParameterError naming ``name``."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a number{unit}, got {value!r}") from None
-    if isinstance(value, bool) or not math.isfinite(v):
-        raise ParameterError(f"{name} must be a finite number{unit}, got {value!r}")
-    if lo is not None and (v <= lo if lo_open else v < lo):
-        raise ParameterError(f"{name} must be {'>' if lo_open else '>='} {lo:g}{unit}, got {value!r}")
-    if hi is not None and v > hi:
-        raise ParameterError(f"{name} must be <= {hi:g}{unit}, got {value!r}")
-    return v
-
-
-def _whole(value, name: str, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer, float)) or value != int(value) \
-            or not lo <= int(value) <= hi:
-        raise ParameterError(f"{name} must be a whole number {lo}..{hi}, got {value!r}")
-    return int(value)
-
-
-def _choice(value, name: str, options) -> str:
-    if value not in options:
-        raise ParameterError(f"{name} {value!r} unknown; use one of {tuple(options)}")
-    return value
-
-
 def check_clip(key: str, value):
     """Validated value of one of the cut-plane parameters (``clip_axis``, ``clip_position``...)."""
     if key == "clip_axis":
-        return _choice(value, key, CLIP_AXES)
+        return check_choice(value, key, CLIP_AXES)
     if key == "clip_mode":
-        return _choice(value, key, CLIP_MODES)
+        return check_choice(value, key, CLIP_MODES)
     if key == "clip_position":
-        return _number(value, key, lo=0.0, hi=1.0)
+        return check_number(value, key, lo=0.0, hi=1.0)
     if key == "clip_invert":
         if not isinstance(value, (bool, np.bool_)):
             raise ParameterError(f"clip_invert must be True or False, got {value!r}")
@@ -121,12 +92,6 @@ def check_clip(key: str, value):
 
 
 CLIP_KEYS = ("clip_axis", "clip_position", "clip_mode", "clip_invert")
-
-
-def _unknown(params, known, owner: str) -> None:
-    bad = sorted(set(params) - set(known))
-    if bad:
-        raise ParameterError(f"unknown parameter(s) {bad} of {owner}; it takes {sorted(known)}")
 
 
 # =========================================================================== cut plane
@@ -296,10 +261,45 @@ def add_colour_bar(plotter, title: str, actor, *, fmt: str = "%.3g"):
     return bar
 
 
-def _figure_png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", facecolor="white")
-    return buf.getvalue()
+class _CutView:
+    """Mixin of the widgets showing a volume mesh in a cut view (``self._scene``): framing, actors, colour bar."""
+
+    _framed = None  # what the camera was last aimed at
+    _bar = None  # (title, actor) of the colour bar shown
+
+    def _frame(self, frame, bounds, p: dict, *, aim: bool = True) -> None:
+        """Fit the scene to ``bounds`` (mm) when they change and, with ``aim``, turn the camera to the cut face
+        of the plane in ``p``, once per ``frame`` (a tuple starting with the bounds)."""
+        if frame == self._framed or bounds is None:
+            return
+        if self._framed is None or self._framed[0] != frame[0]:
+            self._scene.set_bounds(bounds)
+        if aim:
+            aim_camera(self._scene.plotter, bounds, axis=p["clip_axis"], mode=p["clip_mode"], invert=p["clip_invert"])
+        self._framed = frame
+
+    def _show_meshes(self, meshes: dict, active, dress) -> None:
+        """Update the scene with ``meshes`` (name -> mesh or None), calling ``dress()`` (colour bar,
+        opacity) when the actor ``active`` is there: before the render for an actor there already, after
+        making it for a new one (then rendered again)."""
+        scene = self._scene
+        fresh = active is not None and active not in scene._actors
+        if not fresh:
+            dress()
+        scene.update(meshes)
+        if fresh:
+            dress()
+            scene.render()
+
+    def _set_colour_bar(self, title: str | None, actor, *, fmt: str) -> None:
+        """Show the colour bar ``title`` of ``actor`` (none when either is None), replacing another one."""
+        pl = self._scene.plotter
+        if self._bar is not None and (self._bar[0] != title or self._bar[1] is not actor):
+            pl.remove_scalar_bar(self._bar[0], render=False)
+            self._bar = None
+        if title is not None and actor is not None and self._bar is None:
+            add_colour_bar(pl, title, actor, fmt=fmt)
+            self._bar = (title, actor)
 
 
 def quality_histograms_png(report, *, metrics=HIST_METRICS, width_px: int = 980, height_px: int = 200) -> bytes:
@@ -363,7 +363,7 @@ def quality_histograms_png(report, *, metrics=HIST_METRICS, width_px: int = 980,
         ax.tick_params(labelsize=7)
     axes[0].set_ylabel("elements", fontsize=8)
     fig.subplots_adjust(left=0.055, right=0.99, bottom=0.17, top=0.87, wspace=0.32)  # tight_layout: ~1 s more
-    return _figure_png(fig)
+    return figure_png(fig)
 
 
 def _as_surface(surface_or_parts):
@@ -400,7 +400,7 @@ _DEFAULTS = {"size_mode": "edge_length", "edge_length": None, "target_elements":
              "color_by": "part", "opacity": 1.0}
 
 
-class MeshWidget(QuietControls):
+class MeshWidget(JobWidget, _CutView):
     """Tetrahedralize a surface with fTetWild and check the elements as ABAQUS does, with a 3-D cut view.
 
     Wraps :func:`ctkit.mesh.tetrahedralize` and :func:`ctkit.mesh.check_mesh`.
@@ -455,7 +455,8 @@ class MeshWidget(QuietControls):
     Attributes
     ----------
     widget : ipywidgets.VBox
-        The controls and views.
+        The 3-D view beside the size, run and view controls, the quality
+        table and the metric histograms below.
     progress_log : list of (float, str)
         ``(fraction, message)`` of every progress report of the last run.
     last_run : dict
@@ -499,6 +500,7 @@ class MeshWidget(QuietControls):
         ipw = require_ipywidgets()
         import pyvista as pv
 
+        self._init_job()
         if surface_or_parts is None and mesh is None:
             raise ParameterError("give surface_or_parts (a closed surface or parts to mesh) or mesh (a mesh to show)")
         if surface_or_parts is not None:
@@ -512,25 +514,13 @@ class MeshWidget(QuietControls):
             report = check_mesh(mesh)
         self._tet_options = {"conformal": bool(conformal), "check_input": bool(check_input),
                              "num_threads": num_threads}
-        self._lock = threading.RLock()
-        self._tls = threading.local()
-        self._observers: list = []
         self._params = dict(_DEFAULTS)
         self._result = None
         self._report = None
         self._result_key = None
         self._hist_png = b""
         self._display = None
-        self._state = "idle"
-        self._error = ""
         self._cancel = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._view_pending = False
-        self._pending_job = None
-        self._framed = None
-        self._bar = None  # (title, actor) of the colour bar shown
-        self._closed = False
-        self._run_t0 = 0.0
         self._last_progress = 0.0
         self.progress_log: list = []
         self.last_run: dict = {}
@@ -561,30 +551,15 @@ class MeshWidget(QuietControls):
         self._w["size_mode"].style.button_width = "100px"
         self._cut = CutControls(prefix="mesh", style=st)
         self._w.update(self._cut.controls)
-        for key, w in self._w.items():
-            if not key.startswith("clip_"):
-                w.add_class(f"ctkit-mesh-{key.replace('_', '-')}")
-            w.observe(partial(self._on_control, key), names="value")
+        self._wire_controls("mesh")
         self._w_edge_hint = ipw.HTML()
         self._w_eps_hint = ipw.HTML()
-        self._w_run = ipw.Button(description="Run", icon="play", button_style="success",
-                                 layout=ipw.Layout(width="90px"))
-        self._w_run.add_class("ctkit-mesh-run")
-        self._w_cancel = ipw.Button(description="Cancel", icon="stop", disabled=True, layout=ipw.Layout(width="90px"))
-        self._w_cancel.add_class("ctkit-mesh-cancel")
-        self._w_progress = ipw.FloatProgress(value=0.0, min=0.0, max=1.0, layout=ipw.Layout(width="200px"))
-        self._w_progress.add_class("ctkit-mesh-progress")
-        self._w_status = ipw.HTML()
-        self._w_status.add_class("ctkit-mesh-status")
-        self._w_error = ipw.HTML()
-        self._w_error.add_class("ctkit-mesh-error")
-        self._w_table = ipw.HTML()
-        self._w_table.add_class("ctkit-mesh-quality-table")
-        self._w_legend = ipw.HTML()
-        self._w_legend.add_class("ctkit-mesh-legend")
-        self._w_hist = ipw.Image(format="png")
-        self._w_hist.add_class("ctkit-mesh-histograms")
-        self._w_run.on_click(lambda _: self._guarded(self.run))
+        self._w_cancel = classed(ipw.Button(description="Cancel", icon="stop", disabled=True,
+                                            layout=ipw.Layout(width="90px")), "ctkit-mesh-cancel")
+        self._job_controls(ipw, "mesh", run="Run", run_width="90px", progress_width="200px")
+        self._w_table = classed(ipw.HTML(), "ctkit-mesh-quality-table")
+        self._w_legend = classed(ipw.HTML(), "ctkit-mesh-legend")
+        self._w_hist = classed(ipw.Image(format="png"), "ctkit-mesh-histograms")
         self._w_run.disabled = self._surface is None
         self._w_cancel.on_click(lambda _: self.cancel())
 
@@ -631,7 +606,7 @@ class MeshWidget(QuietControls):
         ctkit.errors.ParameterError
             An unknown parameter or a bad value; the message names it.
         """
-        _unknown(params, _DEFAULTS, "MeshWidget")
+        check_known(params, _DEFAULTS, "MeshWidget")
         new = {k: self._check(k, v) for k, v in params.items()}
         with self._lock:
             old = dict(self._params)
@@ -650,17 +625,17 @@ class MeshWidget(QuietControls):
         if key in CLIP_KEYS:
             return check_clip(key, value)
         if key == "size_mode":
-            return _choice(value, key, SIZE_MODES)
+            return check_choice(value, key, SIZE_MODES)
         if key == "quality":
-            return _choice(value, key, tuple(PRESETS))
+            return check_choice(value, key, tuple(PRESETS))
         if key == "color_by":
-            return _choice(value, key, COLOR_BY)
+            return check_choice(value, key, COLOR_BY)
         if key in ("edge_length", "epsilon"):
-            return None if value is None else _number(value, key, lo=0.0, lo_open=True, unit=" mm")
+            return None if value is None else check_number(value, key, lo=0.0, lo_open=True, unit=" mm")
         if key == "target_elements":
-            return _whole(value, key, 10, 100_000_000)
+            return check_whole(value, key, 10, 100_000_000)
         if key == "opacity":
-            return _number(value, key, lo=0.05, hi=1.0)
+            return check_number(value, key, lo=0.05, hi=1.0)
         raise KeyError(key)
 
     def observe(self, handler) -> None:
@@ -671,10 +646,6 @@ class MeshWidget(QuietControls):
         Handlers may run on a widget callback thread or the meshing thread.
         """
         self._observers.append(handler)
-
-    def unobserve(self, handler) -> None:
-        """Stop calling ``handler``."""
-        self._observers.remove(handler)
 
     # -- running ------------------------------------------------------------------------------
     @property
@@ -720,42 +691,15 @@ class MeshWidget(QuietControls):
             kwargs = self.tetrahedralize_kwargs()
             key = self._mesh_key(self._params)
             self._cancel.clear()
-            self._error = ""
-            self._w_error.value = ""
             self.progress_log = []
-            self._run_t0 = time.perf_counter()
-            with self._quiet():
-                self._w_progress.value = 0.0
-                self._w_progress.bar_style = ""
-            self._set_state("running")
-        if blocking:
-            try:
-                self._mesh(kwargs, key, raise_errors=True)
-            finally:
-                self._flush_view()
-        else:
-            self._thread = threading.Thread(target=self._mesh, args=(kwargs, key), name="ctkit-mesh", daemon=True)
-            self._thread.start()
+            self._begin_run(0.0)
+        self._launch(partial(self._mesh, kwargs, key, raise_errors=blocking), blocking=blocking, name="ctkit-mesh")
 
     def cancel(self) -> None:
         """Stop a running fTetWild at its next progress report (the previous mesh stays)."""
         if self._state == "running":
             self._cancel.set()
             self._w_status.value = "cancelling ..."
-
-    def wait(self, timeout: float | None = None) -> bool:
-        """Wait for a background run to end; False on timeout.
-
-        On the main thread it also renders a 3-D update left waiting (when
-        no kernel loop was there to render it).
-        """
-        t = self._thread
-        if t is not None:
-            t.join(timeout)
-            if t.is_alive():
-                return False
-        self._flush_view()
-        return True
 
     # -- results ------------------------------------------------------------------------------
     @property
@@ -795,29 +739,14 @@ class MeshWidget(QuietControls):
 
     def png(self) -> bytes:
         """One static picture: the 3-D view, the quality table as text, the histograms."""
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-        from PIL import Image
-
-        tiles = [Image.open(io.BytesIO(self.preview_png())).convert("RGB")]
+        rows = [[self.preview_png()]]
         if self._report is not None:
             text = "\n".join(textwrap.fill(line, 135, subsequent_indent="    ")
                              for line in self._report.to_text().splitlines())
-            n = text.count("\n") + 1
-            fig = Figure(figsize=(9.8, 0.16 * n + 0.2), dpi=100)
-            FigureCanvasAgg(fig)
-            fig.text(0.01, 0.5, text, va="center", fontsize=8, family="monospace")
-            tiles.append(Image.open(io.BytesIO(_figure_png(fig))).convert("RGB"))
+            rows.append([text_png(text, 980)])
         if self._hist_png:
-            tiles.append(Image.open(io.BytesIO(self._hist_png)).convert("RGB"))
-        out = Image.new("RGB", (max(t.width for t in tiles), sum(t.height for t in tiles)), "white")
-        y = 0
-        for t in tiles:
-            out.paste(t, (0, y))
-            y += t.height
-        buf = io.BytesIO()
-        out.save(buf, format="PNG")
-        return buf.getvalue()
+            rows.append([self._hist_png])
+        return tiles_png(rows)
 
     def close(self) -> None:
         """Stop a run, free the 3-D plotter and close the ipywidgets."""
@@ -850,28 +779,9 @@ class MeshWidget(QuietControls):
                                       **_EDGES}
         return styles
 
-    def _set_state(self, state: str) -> None:
-        old, self._state = self._state, state
-        running = state == "running"
+    def _show_run_controls(self, running: bool) -> None:
         self._w_run.disabled = running or self._surface is None
         self._w_cancel.disabled = not running
-        self._show_status()
-        if old != state:
-            self._notify("state", old, state)
-
-    def _notify(self, name, old, new) -> None:
-        for h in list(self._observers):
-            h({"name": name, "old": old, "new": new, "owner": self})
-
-    def _guarded(self, fn) -> None:
-        try:
-            fn()
-        except CTKitError as exc:
-            self._show_error(exc)
-
-    def _show_error(self, exc) -> None:
-        self._error = str(exc)
-        self._w_error.value = f"<span style='color:#b00'>{html.escape(self._error)}</span>"
 
     def _preset_mm(self, frac_name: str) -> float | None:
         if self._diag is None:
@@ -933,31 +843,18 @@ class MeshWidget(QuietControls):
             mesh = tetrahedralize(self._surface, progress=self._progress, **kwargs)
             report = check_mesh(mesh)
         except MeshingCancelled:
-            with self._lock:
-                self._w_progress.bar_style = "warning"
-                self._set_state("cancelled")
-            return
-        except CTKitError as exc:
-            with self._lock:
-                self._show_error(exc)
-                self._w_progress.bar_style = "danger"
-                self._set_state("failed")
-            if raise_errors:
-                raise
+            self._end_run("cancelled", "warning")
             return
         except Exception as exc:  # noqa: BLE001 - shown; raised to a blocking caller, logged on the thread
-            with self._lock:
-                self._show_error(f"{type(exc).__name__}: {exc}")
-                self._set_state("failed")
+            ours = isinstance(exc, CTKitError)
+            self._end_run("failed", "danger" if ours else None, error=exc)
             if raise_errors:
                 raise
-            log.exception("meshing failed")
+            if not ours:
+                log.exception("meshing failed")
             return
         self._set_result(mesh, report, key, seconds=time.perf_counter() - self._run_t0)
-        with self._lock:
-            self._w_progress.value = 1.0
-            self._w_progress.bar_style = "success"
-            self._set_state("done")
+        self._end_run("done", "success")
         self._notify("result", None, int(mesh.n_cells))
         self._request_view()
 
@@ -980,26 +877,6 @@ class MeshWidget(QuietControls):
         self._show_status()
 
     # -- internals: the 3-D view ----------------------------------------------------------------
-    def _request_view(self) -> None:
-        """Update the 3-D view on the main thread (after a run, when one is going on)."""
-        on_main = threading.current_thread() is threading.main_thread()
-        if self._state == "running":
-            self._view_pending = True
-            return
-        if not on_main and self._scene.runner.loop is None:
-            self._pending_job = self._view_job  # no kernel loop to hand it to: rendered by wait()
-            return
-        self._view_pending = False
-        self._scene.submit(self._view_job)
-
-    def _flush_view(self) -> None:
-        if threading.current_thread() is not threading.main_thread():
-            return
-        if self._pending_job is not None or self._view_pending:
-            self._pending_job = None
-            self._view_pending = False
-            self._scene.submit(self._view_job)
-
     def _display_data(self):
         """Mesh with the metrics as cell data, its cutter and the highlighted elements (made once per mesh)."""
         import pyvista as pv
@@ -1034,12 +911,8 @@ class MeshWidget(QuietControls):
             self._cut.show(self._params, self._display["cutter"])
         return self._display
 
+    @view_job
     def _view_job(self) -> None:
-        if self._closed:
-            return
-        if self._state == "running":
-            self._view_pending = True
-            return
         t0 = time.perf_counter()
         with self._lock:
             p = dict(self._params)
@@ -1063,55 +936,27 @@ class MeshWidget(QuietControls):
                 bounds = disp["cutter"].bounds
                 frame = (tuple(bounds), p["clip_axis"], p["clip_mode"], p["clip_invert"])
             t2 = time.perf_counter()
-            pl = scene.plotter
-            if frame != self._framed and bounds is not None:
-                if self._framed is None or self._framed[0] != frame[0]:
-                    scene.set_bounds(bounds)
-                if disp is not None:
-                    aim_camera(pl, bounds, axis=p["clip_axis"], mode=p["clip_mode"], invert=p["clip_invert"])
-                self._framed = frame
-            fresh = active is not None and active not in scene._actors
-            if not fresh:
-                self._dress(active, p)
-            scene.update(meshes)
-            if fresh:
-                self._dress(active, p)
-                scene.render()
+            self._frame(frame, bounds, p, aim=disp is not None)
+            self._show_meshes(meshes, active, partial(self._dress, active, p))
         t3 = time.perf_counter()
         self.last_update.update(cut_s=t2 - t1, render_s=scene.last_render_s, update_s=t3 - t0,
                                 n_cells_shown=int(meshes[active].n_cells) if active else 0, done=t3)
 
     def _dress(self, active, p) -> None:
         """Opacity and colour bar of the mesh actor ``active``."""
-        pl = self._scene.plotter
         actor = self._scene._actors.get(active) if active else None
         if actor is not None:
             actor.GetProperty().SetOpacity(float(p["opacity"]))
         title = METRIC_STYLES[p["color_by"]][0] if actor is not None and p["color_by"] in METRIC_STYLES else None
-        if self._bar is not None and (self._bar[0] != title or self._bar[1] is not actor):
-            pl.remove_scalar_bar(self._bar[0], render=False)
-            self._bar = None
-        if title is not None and self._bar is None:
-            add_colour_bar(pl, title, actor, fmt="%.2g")
-            self._bar = (title, actor)
+        self._set_colour_bar(title, actor, fmt="%.2g")
 
     # -- callbacks (any thread) ------------------------------------------------------------------
-    def _on_control(self, key, change) -> None:
-        if self._updating:
-            return
-        value = change["new"]
+    def _control_value(self, key: str, value):
         if key in ("edge_length", "epsilon") and not value:
-            value = None  # 0 in the control: the preset's
-        try:
-            self.set_params(**{key: value})
-        except CTKitError as exc:
-            with self._lock:
-                self._sync()
-            self._show_error(exc)
+            return None  # 0 in the control: the preset's
+        return value
 
     def _repr_mimebundle_(self, **kwargs):
-        bundle = self.widget._repr_mimebundle_(**kwargs) or {}
-        bundle["image/png"] = base64.b64encode(self.png()).decode("ascii")
         n = self._result.n_cells if self._result is not None else 0
-        bundle["text/plain"] = f"MeshWidget(state={self._state!r}, {n} elements, quality={self._params['quality']!r})"
-        return bundle
+        text = f"MeshWidget(state={self._state!r}, {n} elements, quality={self._params['quality']!r})"
+        return mime_bundle(self, text, **kwargs)

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 import math
 import threading
 import time
 import warnings
+from functools import partial
 
 import numpy as np
 import SimpleITK as sitk
@@ -18,14 +17,22 @@ from ctkit.errors import CTKitError, InputError, ParameterError
 from ctkit.segment import Sphere, intensity_region, region_competition
 from ctkit.surface import marching_cubes
 
+from ._checks import (
+    check_downsample,
+    check_finite,
+    check_positive,
+    check_whole_from,
+    check_window,
+)
 from ._deps import require_ipywidgets
+from ._jobs import JobWidget
+from ._pictures import mime_bundle, tiles_png
 from ._scene import Scene
 from .edit import (
     SliceCanvas,
     _close_all,
-    _fraction,
-    _positive,
-    _window,
+    _SliceParams,
+    _widen_to,
     index_to_plane,
     plane_shape,
     plane_spacing,
@@ -33,7 +40,6 @@ from .edit import (
     slice_rgb,
 )
 from .viewer import PLANES, plane_of, window_to_uint8
-from ._quiet import QuietControls
 
 __all__ = ["SnakeWidget"]
 
@@ -115,7 +121,7 @@ class _Frames:
         return self._cursor.copy()
 
 
-class SnakeWidget(QuietControls):
+class SnakeWidget(_SliceParams, JobWidget):
     """Region competition snake from seed bubbles, with run / pause / reset and a scrubbable history.
 
     Wraps :func:`ctkit.segment.intensity_region` (HU to a speed in [-1, 1])
@@ -216,11 +222,8 @@ class SnakeWidget(QuietControls):
                  window="bone", opacity: float = 0.45, canvas_px: int = 420, view_size=(420, 420),
                  preview_downsample: int = 2):
         ipw = require_ipywidgets()
-        if isinstance(preview_downsample, bool) or not isinstance(preview_downsample, (int, np.integer)) \
-                or preview_downsample < 1:
-            raise ParameterError(f"preview_downsample must be a whole number >= 1 (1: full resolution), "
-                                 f"got {preview_downsample!r}")
-        self.preview_downsample = int(preview_downsample)
+        self.preview_downsample = check_downsample(preview_downsample)
+        self._init_job()  # self._lock: parameters, seeds, views
         self._geom = geometry(volume)
         if volume.GetNumberOfComponentsPerPixel() != 1:
             raise ParameterError(f"volume must hold one HU value per voxel, got {volume.GetPixelIDTypeAsString()}")
@@ -233,10 +236,7 @@ class SnakeWidget(QuietControls):
                 raise ParameterError("speed must be on the volume's grid (same size and spacing)")
         self._speed = speed
         self._speed_key = None
-        self._lock = threading.RLock()  # parameters, seeds, views
         self._frames_lock = threading.RLock()
-        self._tls = threading.local()
-        self._observers: list = []
         self._seeds: list[Sphere] = []
         self._selected: int | None = None
         self._params = {"lower": float(lower), "upper": float(upper), "smoothness": float(smoothness),
@@ -244,20 +244,16 @@ class SnakeWidget(QuietControls):
                         "roi": None}
         self._box = self._roi_box(None)
         self._frames = _Frames(self._box_shape())
-        self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._state = "idle"
         self._result = None
         self._result_key = None
         self.report = None
         self._warning = ""
-        self._error = ""
         self._follow = True
-        self._pending_3d = None
         self._last_3d = 0.0
         self._shown_frame = None
         self._grey_cache: dict = {}
-        self._window = _window("bone")
+        self._window = check_window("bone")
         self._opacity = 0.45
         self.last_update: dict = {"frames_shown": 0}
         self._ready = False
@@ -403,27 +399,27 @@ class SnakeWidget(QuietControls):
         if seeds is not None:
             new_seeds = [_seed(s) for s in seeds]
         if lower is not None:
-            p["lower"] = self._finite(lower, "lower")
+            p["lower"] = check_finite(lower, "lower")
         if upper is not None:
-            p["upper"] = self._finite(upper, "upper")
+            p["upper"] = check_finite(upper, "upper")
         if p["lower"] > p["upper"]:
             raise ParameterError(f"lower ({p['lower']:g} HU) is above upper ({p['upper']:g} HU); swap them")
         if smoothness is not None:
-            p["smoothness"] = _positive(smoothness, "smoothness", "HU")
+            p["smoothness"] = check_positive(smoothness, "smoothness", "HU")
         if curvature_weight is not None:
-            v = self._finite(curvature_weight, "curvature_weight")
+            v = check_finite(curvature_weight, "curvature_weight")
             if v < 0:
                 raise ParameterError(f"curvature_weight must be >= 0, got {v}")
             p["curvature_weight"] = v
         if propagation_weight is not None:
-            v = self._finite(propagation_weight, "propagation_weight")
+            v = check_finite(propagation_weight, "propagation_weight")
             if v <= 0:
                 raise ParameterError(f"propagation_weight must be > 0, got {v}")
             p["propagation_weight"] = v
         if n_iter is not None:
-            p["n_iter"] = self._whole(n_iter, "n_iter", 0)
+            p["n_iter"] = check_whole_from(n_iter, "n_iter", 0)
         if every is not None:
-            p["every"] = self._whole(every, "every", 1)
+            p["every"] = check_whole_from(every, "every", 1)
         box = None
         if roi is not None:
             if isinstance(roi, str) and roi == "none" or (not isinstance(roi, str) and len(roi) == 0):
@@ -438,24 +434,12 @@ class SnakeWidget(QuietControls):
                 p["roi"] = (tuple(float(v) for v in r[0]), tuple(float(v) for v in r[1]))
             box = self._roi_box(p["roi"])
         if radius_mm is not None:
-            radius_mm = _positive(radius_mm, "radius_mm")
+            radius_mm = check_positive(radius_mm, "radius_mm")
         if label is not None:
-            label = self._whole(label, "label", 1)
+            label = check_whole_from(label, "label", 1)
             if label > 255:
                 raise ParameterError(f"label must be 1..255, got {label}")
-        if plane is not None and plane not in PLANES:
-            raise ParameterError(f"plane {plane!r} unknown; use one of {PLANES}")
-        new_plane = plane if plane is not None else self._w_plane.value
-        n = self._n_slices(new_plane)
-        if index is None and plane is not None and (plane != self._w_plane.value or not self._ready):
-            index = n // 2
-        if index is not None:
-            if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= int(index) < n:
-                raise ParameterError(f"slice index {index!r} outside 0..{n - 1} for the {new_plane} plane")
-        if window is not None:
-            window = _window(window)
-        if opacity is not None:
-            opacity = _fraction(opacity, "opacity")
+        view = self._check_slice_params(plane, index, window, opacity)
         if t is not None:
             n_frames = len(self._frames)
             if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or not 0 <= int(t) < max(n_frames, 1):
@@ -482,20 +466,10 @@ class SnakeWidget(QuietControls):
             self._w_every.value = p["every"]
             self._w_lower.value, self._w_upper.value = p["lower"], p["upper"]
             if radius_mm is not None:
-                self._w_radius.max = max(self._w_radius.max, radius_mm)
-                self._w_radius.min = min(self._w_radius.min, radius_mm)
-                self._w_radius.value = radius_mm
+                _widen_to(self._w_radius, radius_mm)
             if label is not None:
                 self._w_label.value = label
-            self._w_plane.value = new_plane
-            self._w_slice.max = n - 1
-            if index is not None:
-                self._w_slice.value = int(index)
-            if window is not None:
-                self._window = window
-                self._grey_cache.clear()
-            if opacity is not None:
-                self._opacity = opacity
+            self._set_slice_params(*view)
             self._w_progress.max = max(p["n_iter"], 1)
             self._sync_seed_list()
         if t is not None:
@@ -517,10 +491,6 @@ class SnakeWidget(QuietControls):
         thread or on a widget callback thread.
         """
         self._observers.append(handler)
-
-    def unobserve(self, handler) -> None:
-        """Stop calling ``handler``."""
-        self._observers.remove(handler)
 
     # -- seeds ----------------------------------------------------------------------------------
     @property
@@ -603,38 +573,11 @@ class SnakeWidget(QuietControls):
             self._error = self._warning = ""
             self.last_update["frames_shown"] = 0
             self._set_state("running")
-        if blocking:
-            try:
-                self._evolve(job)
-            finally:
-                self._flush_3d()
-        else:
-            self._thread = threading.Thread(target=self._evolve, args=(job,), name="ctkit-snake", daemon=True)
-            self._thread.start()
+        self._launch(partial(self._evolve, job), blocking=blocking, name="ctkit-snake")
 
     def pause(self) -> None:
         """Stop the evolution at the next recorded frame (``run`` continues it)."""
         self._stop.set()
-
-    def wait(self, timeout: float | None = None) -> bool:
-        """Wait for a background run to stop; False on timeout.
-
-        Called on the main thread, it also renders the last frame in 3-D if
-        no kernel loop was there to render it meanwhile.
-        """
-        t = self._thread
-        if t is not None:
-            t.join(timeout)
-            if t.is_alive():
-                return False
-        self._flush_3d()
-        return True
-
-    def _flush_3d(self) -> None:
-        """Render a 3-D frame left waiting (on the main thread only)."""
-        if threading.current_thread() is threading.main_thread() and self._pending_3d is not None:
-            job, self._pending_3d = self._pending_3d, None
-            self._scene.submit(job)
 
     def reset(self) -> None:
         """Stop the evolution and forget its frames; the seeds stay."""
@@ -675,15 +618,7 @@ class SnakeWidget(QuietControls):
 
     def png(self) -> bytes:
         """One static picture: slice view and 3-D view side by side."""
-        from PIL import Image
-
-        tiles = [Image.open(io.BytesIO(b)).convert("RGB") for b in (self.slice_png(), self.preview_png())]
-        out = Image.new("RGB", (tiles[0].width + tiles[1].width, max(t.height for t in tiles)), "white")
-        out.paste(tiles[0], (0, 0))
-        out.paste(tiles[1], (tiles[0].width, 0))
-        buf = io.BytesIO()
-        out.save(buf, format="PNG")
-        return buf.getvalue()
+        return tiles_png([[self.slice_png(), self.preview_png()]])
 
     def close(self) -> None:
         """Stop the snake, free the 3-D plotter and close the ipywidgets."""
@@ -694,26 +629,6 @@ class SnakeWidget(QuietControls):
         _close_all(self.widget)
 
     # -- internals: parameters ----------------------------------------------------------------
-    @staticmethod
-    def _finite(value, name: str) -> float:
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            raise ParameterError(f"{name} must be a number, got {value!r}") from None
-        if not math.isfinite(v):
-            raise ParameterError(f"{name} must be finite, got {value!r}")
-        return v
-
-    @staticmethod
-    def _whole(value, name: str, lo: int) -> int:
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) < lo:
-            raise ParameterError(f"{name} must be a whole number >= {lo}, got {value!r}")
-        return int(value)
-
-    def _n_slices(self, plane: str) -> int:
-        nx, ny, nz = self._geom.size
-        return {"axial": nz, "coronal": ny, "sagittal": nx}[plane]
-
     def _roi_box(self, roi):
         """(lo, hi) (i, j, k) index box of a world roi (the library's rounding), or the whole volume."""
         size = np.asarray(self._geom.size)
@@ -764,24 +679,9 @@ class SnakeWidget(QuietControls):
         self._follow = True
         self._shown_frame = None
 
-    def _set_state(self, state: str) -> None:
-        old, self._state = self._state, state
-        running = state == "running"
+    def _show_run_controls(self, running: bool) -> None:
         self._w_run.disabled = running
         self._w_pause.disabled = not running
-        self._show_status()
-        if old != state:
-            self._notify("state", old, state)
-
-    def _notify(self, name, old, new) -> None:
-        for h in list(self._observers):
-            h({"name": name, "old": old, "new": new, "owner": self})
-
-    def _guarded(self, fn) -> None:
-        try:
-            fn()
-        except CTKitError as exc:
-            self._show_error(exc)
 
     def _show_error(self, exc: BaseException) -> None:
         self._error = str(exc)
@@ -1019,17 +919,17 @@ class SnakeWidget(QuietControls):
 
         on_main = threading.current_thread() is threading.main_thread()
         if not on_main and self._scene.runner.loop is None:
-            self._pending_3d = job  # no kernel loop to hand it to: rendered by wait() on the main thread
+            self._pending_job = job  # no kernel loop to hand it to: rendered by wait() on the main thread
             return
         if on_main and live and self._state == "running":
             # the snake runs on this thread (run(blocking=True)): one 3-D frame a second, so that it is
             # not slowed down much
             now = time.perf_counter()
             if now - self._last_3d < 1.0:
-                self._pending_3d = job
+                self._pending_job = job
                 return
             self._last_3d = now
-        self._pending_3d = None
+        self._pending_job = None
         self._scene.submit(job)
 
     def _show_t(self, k: int) -> None:
@@ -1056,9 +956,7 @@ class SnakeWidget(QuietControls):
             if s is not None:
                 self._w_x.value, self._w_y.value, self._w_z.value = s.center_mm
                 if load_tool:
-                    self._w_radius.max = max(self._w_radius.max, s.radius_mm)
-                    self._w_radius.min = min(self._w_radius.min, s.radius_mm)
-                    self._w_radius.value = s.radius_mm
+                    _widen_to(self._w_radius, s.radius_mm)
                     self._w_label.value = s.label
         self._w_remove.disabled = s is None
 
@@ -1140,8 +1038,5 @@ class SnakeWidget(QuietControls):
             self._show_error(exc)
 
     def _repr_mimebundle_(self, **kwargs):
-        bundle = self.widget._repr_mimebundle_(**kwargs) or {}
-        bundle["image/png"] = base64.b64encode(self.png()).decode("ascii")
-        bundle["text/plain"] = (f"SnakeWidget({len(self._seeds)} seeds, state={self._state!r}, "
-                                f"{len(self._frames)} frames)")
-        return bundle
+        return mime_bundle(self, f"SnakeWidget({len(self._seeds)} seeds, state={self._state!r}, "
+                                 f"{len(self._frames)} frames)", **kwargs)

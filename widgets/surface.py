@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import base64
 import html
 import io
 import math
@@ -23,7 +22,9 @@ from ctkit.surface import (
     surface_report,
 )
 
+from ._checks import check_in_range, check_whole
 from ._deps import require_ipywidgets
+from ._pictures import figure_png, mime_bundle, tiles_png
 from ._scene import Scene
 from .edit import _close_all
 from ._quiet import QuietControls
@@ -36,25 +37,6 @@ METHODS = ("laplacian", "taubin", "windowed_sinc", "none")
 LAYOUTS = ("side by side", "overlay", "after")
 
 _STEP_NAMES = {"laplacian": "smooth_laplacian", "taubin": "smooth_taubin", "windowed_sinc": "smooth_windowed_sinc"}
-
-
-def _number(value, name: str, lo: float, hi: float, *, lo_open=False, hi_open=False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a number, got {value!r}") from None
-    ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
-    if not ok:
-        rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
-        raise ParameterError(f"{name} must be in {rng}, got {value!r}")
-    return v
-
-
-def _whole(value, name: str, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer, float)) or value != int(value) \
-            or not lo <= int(value) <= hi:
-        raise ParameterError(f"{name} must be a whole number {lo}..{hi}, got {value!r}")
-    return int(value)
 
 
 class SurfaceWidget(QuietControls):
@@ -241,12 +223,12 @@ class SurfaceWidget(QuietControls):
             raise ParameterError(f"method {method!r} unknown; use one of {METHODS}")
         if layout is not None and layout not in LAYOUTS:
             raise ParameterError(f"layout {layout!r} unknown; use one of {LAYOUTS}")
-        lam = _number(relaxation_factor, "relaxation_factor", 0.0, 1.0, lo_open=True) \
+        lam = check_in_range(relaxation_factor, "relaxation_factor", 0.0, 1.0, lo_open=True) \
             if relaxation_factor is not None else old["relaxation_factor"]
-        it = _whole(n_iter, "n_iter", 0, 1000) if n_iter is not None else old["n_iter"]
-        band = _number(pass_band, "pass_band", 0.0, 2.0, lo_open=True, hi_open=True) \
+        it = check_whole(n_iter, "n_iter", 0, 1000) if n_iter is not None else old["n_iter"]
+        band = check_in_range(pass_band, "pass_band", 0.0, 2.0, lo_open=True, hi_open=True) \
             if pass_band is not None else old["pass_band"]
-        red = _whole(reduction, "reduction", 0, 99) if reduction is not None else old["reduction"]
+        red = check_whole(reduction, "reduction", 0, 99) if reduction is not None else old["reduction"]
         new_method = method if method is not None else old["method"]
         if new_method == "taubin" and band >= 1.0 / lam:
             raise ParameterError(f"Taubin smoothing needs pass_band ({band:g}) below 1/lambda ({1 / lam:g}); "
@@ -323,19 +305,11 @@ class SurfaceWidget(QuietControls):
         from matplotlib.figure import Figure
         from PIL import Image
 
-        view = Image.open(io.BytesIO(self.preview_png())).convert("RGB")
-        fig = Figure(figsize=(view.width / 100, 0.9), dpi=100)
+        view = self.preview_png()
+        fig = Figure(figsize=(Image.open(io.BytesIO(view)).width / 100, 0.9), dpi=100)
         FigureCanvasAgg(fig)
         fig.text(0.01, 0.5, self._report_text(html_out=False), va="center", fontsize=8, family="monospace")
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", facecolor="white")
-        text = Image.open(io.BytesIO(buf.getvalue())).convert("RGB")
-        out = Image.new("RGB", (view.width, view.height + text.height), "white")
-        out.paste(view, (0, 0))
-        out.paste(text, (0, view.height))
-        b = io.BytesIO()
-        out.save(b, format="PNG")
-        return b.getvalue()
+        return tiles_png([[view], [figure_png(fig)]])
 
     def close(self) -> None:
         """Free the plotter and close the ipywidgets."""
@@ -564,9 +538,6 @@ class SurfaceWidget(QuietControls):
             self._request_update()
 
     def _repr_mimebundle_(self, **kwargs):
-        bundle = self.widget._repr_mimebundle_(**kwargs) or {}
-        bundle["image/png"] = base64.b64encode(self.png()).decode("ascii")
         p = self.get_params()
-        bundle["text/plain"] = (f"SurfaceWidget(method={p['method']!r}, n_iter={p['n_iter']}, "
-                                f"reduction={p['reduction']}%)")
-        return bundle
+        return mime_bundle(self, f"SurfaceWidget(method={p['method']!r}, n_iter={p['n_iter']}, "
+                                 f"reduction={p['reduction']}%)", **kwargs)

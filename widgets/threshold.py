@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import base64
-import io
 import math
 import threading
 import time
@@ -16,8 +14,11 @@ from ctkit.errors import ParameterError
 from ctkit.render import WINDOWS
 from ctkit.segment import TISSUE_PRESETS, hu_histogram, suggest_threshold, threshold_hu
 
+from ._checks import check_downsample
 from ._deps import require_ipywidgets
+from ._pictures import mime_bundle, tiles_png
 from ._scene import Scene, png_bytes
+from .edit import _SliceParams
 from .viewer import LABEL_COLOURS, PLANES, render_png
 from ._quiet import QuietControls
 
@@ -62,7 +63,7 @@ def band_surface(grid, lower: float, upper: float, *, name: str = "values", inte
     return grid.contour(levels, scalars=name, method="flying_edges", compute_normals=True)
 
 
-class ThresholdWidget(QuietControls):
+class ThresholdWidget(_SliceParams, QuietControls):
     """Global HU threshold with a range slider, histogram, slice overlay and 3-D preview.
 
     Parameters
@@ -88,7 +89,8 @@ class ThresholdWidget(QuietControls):
     Attributes
     ----------
     widget : ipywidgets.VBox
-        The controls and views.
+        The range slider and presets, the slice and 3-D views, the histogram
+        with the slice controls, and the apply button.
     last_update : dict
         Timings (s) of the latest update: ``overlay_s`` (slice overlay and
         histogram), ``preview_s`` (3-D: contour, move to world, render),
@@ -124,14 +126,11 @@ class ThresholdWidget(QuietControls):
         if volume.GetNumberOfComponentsPerPixel() != 1 or volume.GetPixelID() in (
                 sitk.sitkComplexFloat32, sitk.sitkComplexFloat64):
             raise ParameterError(f"volume must hold one real HU value per voxel, got {volume.GetPixelIDTypeAsString()}")
-        if isinstance(preview_downsample, bool) or not isinstance(preview_downsample, (int, np.integer)) \
-                or preview_downsample < 1:
-            raise ParameterError(f"preview_downsample must be a whole number >= 1 (1: full resolution), "
-                                 f"got {preview_downsample!r}")
+        preview_downsample = check_downsample(preview_downsample)
         # our own image: a shallow copy made unique by the view, so the voxels cannot change under us
         self._image = sitk.Image(volume)
         self._arr = image_to_array(self._image, copy=False)
-        self.preview_downsample = int(preview_downsample)
+        self.preview_downsample = preview_downsample
         self._integer = bool(np.issubdtype(self._arr.dtype, np.integer))
         self._vmin, self._vmax = float(self._arr.min()), float(self._arr.max())
         exact = self._integer and self._vmax - self._vmin < 2**16
@@ -232,46 +231,12 @@ class ThresholdWidget(QuietControls):
         hi = _whole_hu(upper, "upper") if upper is not None else old[1]
         if lo > hi:
             raise ParameterError(f"lower ({lo} HU) is above upper ({hi} HU); swap them")
-        if plane is not None and plane not in PLANES:
-            raise ParameterError(f"plane {plane!r} unknown; use one of {PLANES}")
-        new_plane = plane if plane is not None else self._w_plane.value
-        n = self._n_slices(new_plane)
-        if index is None and plane is not None and (plane != self._w_plane.value or not self._ready):
-            index = n // 2  # a new plane starts in its middle
-        if index is not None:
-            if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= int(index) < n:
-                raise ParameterError(f"slice index {index!r} outside 0..{n - 1} for the {new_plane} plane")
-        if window is not None:
-            if isinstance(window, str):
-                if window not in WINDOWS:
-                    raise ParameterError(f"window {window!r} unknown; use one of {sorted(WINDOWS)} or (level, width)")
-                window = WINDOWS[window]
-            try:
-                level, width = (float(v) for v in window)
-            except (TypeError, ValueError):
-                raise ParameterError(f"window must be a preset name or (level, width) in HU, got {window!r}") from None
-            if not (math.isfinite(level) and math.isfinite(width)) or width <= 0:
-                raise ParameterError(f"window width must be a positive number of HU, got {window!r}")
-            window = (level, width)
-        if opacity is not None:
-            try:
-                opacity = float(opacity)
-            except (TypeError, ValueError):
-                raise ParameterError(f"opacity must be a number in 0..1, got {opacity!r}") from None
-            if not 0.0 <= opacity <= 1.0:
-                raise ParameterError(f"opacity must be in 0..1, got {opacity!r}")
+        view = self._check_slice_params(plane, index, window, opacity)
         with self._lock, self._quiet():
             self._w_range.min = min(self._w_range.min, lo)
             self._w_range.max = max(self._w_range.max, hi)
             self._w_range.value = (lo, hi)
-            self._w_plane.value = new_plane
-            self._w_slice.max = n - 1
-            if index is not None:
-                self._w_slice.value = int(index)
-            if window is not None:
-                self._window = window
-            if opacity is not None:
-                self._opacity = opacity
+            self._set_slice_params(*view)
             self._sync_preset()
         self._refresh_2d()
         if (lo, hi) != old or not self._ready:
@@ -348,19 +313,7 @@ class ThresholdWidget(QuietControls):
 
     def png(self) -> bytes:
         """One static picture: slice overlay and 3-D view side by side, the histogram below."""
-        from PIL import Image
-
-        tiles = [Image.open(io.BytesIO(b)).convert("RGB")
-                 for b in (self.overlay_png(), self.preview_png(), self.histogram_png())]
-        top_w = tiles[0].width + tiles[1].width
-        top_h = max(tiles[0].height, tiles[1].height)
-        out = Image.new("RGB", (max(top_w, tiles[2].width), top_h + tiles[2].height), "white")
-        out.paste(tiles[0], (0, 0))
-        out.paste(tiles[1], (tiles[0].width, 0))
-        out.paste(tiles[2], (0, top_h))
-        buf = io.BytesIO()
-        out.save(buf, format="PNG")
-        return buf.getvalue()
+        return tiles_png([[self.overlay_png(), self.preview_png()], [self.histogram_png()]])
 
     def close(self) -> None:
         """Free the 3-D view's plotter and close the ipywidgets."""
@@ -372,9 +325,8 @@ class ThresholdWidget(QuietControls):
             w.close()
 
     # -- internals ----------------------------------------------------------------------------
-    def _n_slices(self, plane: str) -> int:
-        nx, ny, nz = self._geom.size
-        return {"axial": nz, "coronal": ny, "sagittal": nx}[plane]
+    def _window_changed(self) -> None:
+        pass  # the slice is drawn from the volume each time
 
     def _slab(self, plane: str, index: int):
         """The one-voxel-thick slab holding the plane, and the plane's index in it (0)."""
@@ -508,11 +460,8 @@ class ThresholdWidget(QuietControls):
             self._refresh_2d()
 
     def _repr_mimebundle_(self, **kwargs):
-        bundle = self.widget._repr_mimebundle_(**kwargs) or {}
-        bundle["image/png"] = base64.b64encode(self.png()).decode("ascii")
         p = self.get_params()
-        bundle["text/plain"] = f"ThresholdWidget(lower={p['lower']}, upper={p['upper']})"
-        return bundle
+        return mime_bundle(self, f"ThresholdWidget(lower={p['lower']}, upper={p['upper']})", **kwargs)
 
 
 class _Histogram:

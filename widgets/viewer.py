@@ -12,6 +12,7 @@ from ctkit.errors import ParameterError
 from ctkit.render import WINDOWS
 
 from ._deps import require_ipywidgets
+from ._pictures import mime_bundle
 
 PLANES = ("axial", "coronal", "sagittal")
 
@@ -216,9 +217,4 @@ class VolumeViewer:
         self.refresh()
 
     def _repr_mimebundle_(self, **kwargs):
-        bundle = self.widget._repr_mimebundle_(**kwargs) or {}
-        import base64
-
-        bundle["image/png"] = base64.b64encode(self.png()).decode("ascii")
-        bundle["text/plain"] = f"VolumeViewer({self.get_params()})"
-        return bundle
+        return mime_bundle(self, f"VolumeViewer({self.get_params()})", **kwargs)

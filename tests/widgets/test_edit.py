@@ -1,7 +1,6 @@
 """EditWidget: mouse strokes through ipympl's events, the edit log and its replay, undo/redo, interpolation."""
 
 import base64
-import io
 
 import numpy as np
 import pytest
@@ -11,6 +10,8 @@ from ctkit.convert import array_to_image
 from ctkit.errors import InputError, ParameterError
 from ctkit.segment import EditLog
 from widgets.edit import EditWidget, SliceCanvas, index_to_plane, plane_to_index
+
+from ._helpers import arr, pixels, round_trip
 
 SPACING = (0.5, 0.5, 2.0)
 ORIGIN = (-8.0, 4.0, 10.0)
@@ -33,16 +34,6 @@ def widget():
     w = EditWidget(volume(), label=2, radius_mm=2.0, canvas_px=200)
     yield w
     w.close()
-
-
-def arr(img) -> np.ndarray:
-    return sitk.GetArrayFromImage(img)
-
-
-def pixels(png: bytes) -> np.ndarray:
-    from PIL import Image
-
-    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
 
 
 def send(w: EditWidget, typ: str, row: float, col: float, buttons: int = 1, step: float = 0) -> None:
@@ -72,12 +63,7 @@ def test_params_round_trip(widget):
                       opacity=0.7)
     p = widget.get_params()
     assert (p["plane"], p["index"], p["mode"]) == ("coronal", 15, "erase")
-    other = EditWidget(volume(), canvas_px=100)
-    try:
-        other.set_params(**p)
-        assert other.get_params() == p
-    finally:
-        other.close()
+    assert round_trip(EditWidget(volume(), canvas_px=100), p) == p
 
 
 def test_mouse_stroke_paints_a_disc_track_in_the_slice(widget):
@@ -267,3 +253,13 @@ def test_slice_canvas_reports_mouse_events_in_pixels():
         assert h == 100
     finally:
         c.close()
+
+
+def test_importing_ipympl_for_the_canvas_keeps_pyplots_backend():
+    import matplotlib
+
+    from widgets._deps import require_ipympl
+
+    before = matplotlib.get_backend()
+    require_ipympl()
+    assert matplotlib.get_backend() == before

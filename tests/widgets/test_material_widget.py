@@ -1,7 +1,5 @@
 """MaterialWidget: calibration and law to moduli, the views, and the CalculiX compression test."""
 
-import io
-
 import numpy as np
 import pytest
 import pyvista
@@ -11,6 +9,8 @@ from ctkit.errors import CTKitError, InputError, ParameterError
 from ctkit.material import LAWS, Calibration, convert_density, map_material
 from ctkit.mesh import orient_elements
 from widgets.material import MaterialWidget
+
+from ._helpers import changed, round_trip
 
 pyvista.OFF_SCREEN = True
 
@@ -29,18 +29,6 @@ def prism():
     grid, _ = orient_elements(pyvista.ImageData(dimensions=(5, 5, 9), spacing=(2.0, 2.0, 2.0),
                                                 origin=(2.0, 2.0, 2.0)).to_tetrahedra())
     return grid
-
-
-def pixels(png: bytes) -> np.ndarray:
-    from PIL import Image
-
-    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
-
-
-def changed(a: bytes, b: bytes) -> float:
-    pa, pb = pixels(a), pixels(b)
-    assert pa.shape == pb.shape
-    return float((np.abs(pa - pb).max(axis=2) > 24).mean())
 
 
 @pytest.fixture(scope="module")
@@ -76,12 +64,7 @@ def test_params_round_trip_observers_and_the_moduli():
         w._w["calibration"].value = "nominal"
         assert w.calibration == Calibration.nominal()
         assert w._w["slope"].disabled and w._w["density"].disabled
-        other = MaterialWidget(prism(), ct(), view_size=(80, 60))
-        try:
-            other.set_params(**w.get_params())
-            assert other.get_params() == w.get_params()
-        finally:
-            other.close()
+        assert round_trip(MaterialWidget(prism(), ct(), view_size=(80, 60)), w.get_params()) == w.get_params()
     finally:
         w.close()
 

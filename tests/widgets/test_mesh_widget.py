@@ -1,7 +1,5 @@
 """MeshWidget: parameters, fTetWild runs with progress and cancel, the quality table, the cut view, highlights."""
 
-import io
-
 import numpy as np
 import pytest
 import pyvista
@@ -9,6 +7,8 @@ import pyvista
 from ctkit.errors import InputError, ParameterError
 from ctkit.mesh import check_mesh, meshing_info, orient_elements
 from widgets.mesh import Cutter, MeshWidget
+
+from ._helpers import changed, pixels, round_trip
 
 pyvista.OFF_SCREEN = True
 
@@ -41,18 +41,6 @@ def block_with_bad_elements():
     out.cell_data["part"] = np.r_[np.asarray(grid.cell_data["part"]), 0, 0].astype(np.int32)
     out.field_data["part_names"] = np.array(["left", "right"])
     return out
-
-
-def pixels(png: bytes) -> np.ndarray:
-    from PIL import Image
-
-    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
-
-
-def changed(a: bytes, b: bytes) -> float:
-    pa, pb = pixels(a), pixels(b)
-    assert pa.shape == pb.shape
-    return float((np.abs(pa - pb).max(axis=2) > 24).mean())
 
 
 def orange(png: bytes) -> float:
@@ -103,12 +91,7 @@ def test_params_round_trip_and_observers():
         assert w.get_params()["epsilon"] is None and seen[-1]["old"]["epsilon"] == 0.1
         w.set_params(clip_axis="z")  # no change, no event
         assert len(seen) == 3
-        other = MeshWidget(ball(), view_size=(80, 60))
-        try:
-            other.set_params(**w.get_params())
-            assert other.get_params() == w.get_params()
-        finally:
-            other.close()
+        assert round_trip(MeshWidget(ball(), view_size=(80, 60)), w.get_params()) == w.get_params()
     finally:
         w.close()
 

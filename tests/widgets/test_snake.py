@@ -2,7 +2,6 @@
 
 import asyncio
 import base64
-import io
 import threading
 
 import numpy as np
@@ -14,6 +13,8 @@ from ctkit.convert import array_to_image, world_to_index
 from ctkit.errors import InputError, ParameterError
 from ctkit.segment import Sphere, intensity_region, region_competition
 from widgets.snake import SnakeWidget, _Frames
+
+from ._helpers import arr, changed, pixels
 
 pyvista.OFF_SCREEN = True
 
@@ -50,22 +51,6 @@ def widget(volume):
                     canvas_px=160)
     yield w
     w.close()
-
-
-def pixels(png: bytes) -> np.ndarray:
-    from PIL import Image
-
-    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
-
-
-def changed(a: bytes, b: bytes) -> float:
-    pa, pb = pixels(a), pixels(b)
-    assert pa.shape == pb.shape
-    return float((np.abs(pa - pb).max(axis=2) > 24).mean())
-
-
-def arr(img: sitk.Image) -> np.ndarray:
-    return sitk.GetArrayFromImage(img)
 
 
 def test_params_round_trip_json_ready(widget, volume):

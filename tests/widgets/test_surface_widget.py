@@ -2,7 +2,6 @@
 
 import asyncio
 import base64
-import io
 
 import numpy as np
 import pytest
@@ -13,6 +12,8 @@ from ctkit.convert import array_to_image
 from ctkit.errors import ParameterError
 from ctkit.surface import adjust_surface, marching_cubes, smooth_laplacian, surface_history
 from widgets.surface import SurfaceWidget
+
+from ._helpers import changed, pixels, round_trip
 
 pyvista.OFF_SCREEN = True
 
@@ -36,18 +37,6 @@ def widget():
     w.close()
 
 
-def pixels(png: bytes) -> np.ndarray:
-    from PIL import Image
-
-    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
-
-
-def changed(a: bytes, b: bytes) -> float:
-    pa, pb = pixels(a), pixels(b)
-    assert pa.shape == pb.shape
-    return float((np.abs(pa - pb).max(axis=2) > 24).mean())
-
-
 def test_params_round_trip_and_observers(widget):
     assert widget.get_params() == {"method": "laplacian", "relaxation_factor": 0.1, "n_iter": 20, "pass_band": 0.1,
                                    "reduction": 0, "layout": "side by side"}
@@ -62,12 +51,7 @@ def test_params_round_trip_and_observers(widget):
     widget._w_iter.value = 35  # as the browser sets it
     assert seen[-1]["old"]["n_iter"] == 30 and seen[-1]["new"]["n_iter"] == 35
     assert widget.last_update["key"][2] == 35  # the view followed
-    other = SurfaceWidget(labels(), label=1, view_size=(80, 60))
-    try:
-        other.set_params(**widget.get_params())
-        assert other.get_params() == widget.get_params()
-    finally:
-        other.close()
+    assert round_trip(SurfaceWidget(labels(), label=1, view_size=(80, 60)), widget.get_params()) == widget.get_params()
 
 
 def test_lambda_and_iterations_reuse_the_operator(widget):

@@ -2,7 +2,6 @@
 
 import asyncio
 import base64
-import io
 import threading
 
 import numpy as np
@@ -14,6 +13,8 @@ from ctkit.convert import array_to_image
 from ctkit.errors import InputError, ParameterError
 from widgets._scene import MainThreadRunner, Scene
 from widgets.threshold import ThresholdWidget
+
+from ._helpers import changed, pixels
 
 pyvista.OFF_SCREEN = True
 
@@ -39,19 +40,6 @@ def widget():
     w = ThresholdWidget(balls(), lower=226, upper=3071)
     yield w
     w.close()
-
-
-def pixels(png: bytes) -> np.ndarray:
-    from PIL import Image
-
-    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
-
-
-def changed(a: bytes, b: bytes) -> float:
-    """Fraction of pixels differing by more than 24 grey levels."""
-    pa, pb = pixels(a), pixels(b)
-    assert pa.shape == pb.shape
-    return float((np.abs(pa - pb).max(axis=2) > 24).mean())
 
 
 def test_defaults_and_params_round_trip(widget):

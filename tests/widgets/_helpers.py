@@ -1,0 +1,33 @@
+"""What the widget tests share: pictures (PNG bytes) as pixels, how much two of them differ, round trips."""
+
+import contextlib
+import io
+
+import numpy as np
+import SimpleITK as sitk
+
+
+def pixels(png: bytes) -> np.ndarray:
+    """(rows, cols, 3) int16 RGB of a PNG."""
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
+
+
+def changed(a: bytes, b: bytes) -> float:
+    """Fraction of pixels differing by more than 24 grey levels (in some channel) between two PNGs of one size."""
+    pa, pb = pixels(a), pixels(b)
+    assert pa.shape == pb.shape
+    return float((np.abs(pa - pb).max(axis=2) > 24).mean())
+
+
+def arr(img: sitk.Image) -> np.ndarray:
+    """The voxels of an image, [z, y, x]."""
+    return sitk.GetArrayFromImage(img)
+
+
+def round_trip(widget, params: dict) -> dict:
+    """What ``widget`` (another one, closed after) gives back once set to ``params``."""
+    with contextlib.closing(widget):
+        widget.set_params(**params)
+        return widget.get_params()
