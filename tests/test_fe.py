@@ -11,7 +11,7 @@ from ctkit.convert import image_to_local_grid, local_to_world
 from ctkit.errors import InputError, MissingDependencyError, ParameterError
 from ctkit.export import write_mesh
 from ctkit.fe import CalculixError, attach_results, read_dat, read_frd, run_calculix, static_step
-from ctkit.mesh import TET_FACES, boundary_faces, tetrahedralize
+from ctkit.mesh import TET_FACES, boundary_faces, meshing_info, tetrahedralize
 
 
 
@@ -42,11 +42,14 @@ def tube():
 
 
 def test_compression_of_the_tube_phantom(ccx, tube, tmp_path):
+    # fTetWild keeps the end planes within its envelope, not exactly: select within it
+    tol = meshing_info(tube)["epsilon_mm"]
     z = tube.points[:, 2]
     z0, z1 = z.min(), z.max()
-    bottom = np.nonzero(z < z0 + 1e-6)[0]
-    top = np.nonzero(z > z1 - 1e-6)[0]
-    top_faces = faces_on_plane(tube, 2, z1)
+    bottom = np.nonzero(z < z0 + tol)[0]
+    top = np.nonzero(z > z1 - tol)[0]
+    top_faces = faces_on_plane(tube, 2, z1, tol)
+    assert len(top_faces) > 0
     E, p = 1000.0, 1.0
     step = static_step(fixed=["BOTTOM"], pressures={"TOP": p})
     inp = write_mesh(tube, tmp_path / "tube.inp", materials=(E, 0.3), node_sets={"BOTTOM": bottom},

@@ -10,7 +10,9 @@ JupyterLab, Voila, Binder and exported notebooks alike.
 Threads
 -------
 With JupyterLab 4.6 and ipykernel 7, widget callbacks run on a *subshell*
-thread by default (the Lab setting ``commsOverSubshells``), while the cell
+thread by default (the Lab setting ``commsOverSubshells``, ``perCommTarget``
+in 4.6; JupyterLab 4.7 made ``disabled`` the default, but a user or a site
+may still turn it on), while the cell
 that made the widget ran on the kernel's main thread. VTK drawing from the
 subshell thread gives black or garbled frames and OpenGL errors. So every
 render goes through a :class:`MainThreadRunner`:

@@ -1,7 +1,8 @@
 """End to end in a real browser: JupyterLab, headless Chromium, the ThresholdWidget's slider.
 
-JupyterLab runs with its default settings (comms over subshells, no
-``overrides.json``). The slider is moved twice: once with the kernel's own
+JupyterLab runs with comms over subshells turned on (``perCommTarget``:
+JupyterLab 4.6's default; 4.7 made ``disabled`` the default), the setting
+under which widget callbacks leave the kernel's main thread. The slider is moved twice: once with the kernel's own
 comm routing, once with the callbacks on the subshell thread, where the 3-D
 preview must go through the main-thread hand-over of :mod:`widgets._scene`
 (a frame drawn on the subshell thread is noise, which the test would catch).
@@ -62,9 +63,12 @@ def lab(tmp_path):
     root.mkdir()
     dirs = {k: tmp_path / k.lower() for k in ("JUPYTER_CONFIG_DIR", "JUPYTER_RUNTIME_DIR", "JUPYTER_DATA_DIR",
                                               "JUPYTERLAB_SETTINGS_DIR", "JUPYTERLAB_WORKSPACES_DIR", "IPYTHONDIR")}
-    app_settings = tmp_path / "app_settings"  # no overrides.json: Lab's defaults (comms over subshells)
+    app_settings = tmp_path / "app_settings"
     for d in (*dirs.values(), app_settings):
         d.mkdir()
+    # comms over subshells on, whatever this Lab's default (4.6: on, 4.7: off)
+    (app_settings / "overrides.json").write_text(json.dumps(
+        {"@jupyterlab/apputils-extension:kernels-settings": {"commsOverSubshells": "perCommTarget"}}))
     env = server_env(dirs)
     port, token = free_port(), secrets.token_hex(16)
     url = f"http://127.0.0.1:{port}"
