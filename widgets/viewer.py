@@ -7,11 +7,11 @@ import io
 import numpy as np
 import SimpleITK as sitk
 
-from ctkit.convert import geometry, same_grid
-from ctkit.errors import ParameterError
+from ctkit.convert import geometry, index_to_world, same_grid
+from ctkit.errors import MissingDependencyError, ParameterError
 from ctkit.render import WINDOWS
 
-from ._deps import require_ipywidgets
+from ._deps import require_ipympl, require_ipywidgets
 from ._pictures import mime_bundle
 
 PLANES = ("axial", "coronal", "sagittal")
@@ -38,11 +38,8 @@ def plane_of(arr: np.ndarray, plane: str, index: int) -> np.ndarray:
     return arr[::-1, :, index]
 
 
-def render_png(volume_arr, spacing, plane, index, *, level, width, labels_arr=None, opacity=0.45,
-               max_size=512) -> bytes:
-    """PNG bytes of one windowed plane, scaled to square pixels in mm, labels blended in colour."""
-    from PIL import Image
-
+def render_rgb(volume_arr, plane, index, *, level, width, labels_arr=None, opacity=0.45) -> np.ndarray:
+    """(rows, cols, 3) uint8 picture of one windowed plane, labels blended in colour (one pixel per voxel)."""
     grey = window_to_uint8(plane_of(volume_arr, plane, index), level, width)
     rgb = np.repeat(grey[..., None], 3, axis=2)
     if labels_arr is not None:
@@ -51,8 +48,22 @@ def render_png(volume_arr, spacing, plane, index, *, level, width, labels_arr=No
         if on.any():
             colours = LABEL_COLOURS[(lab[on].astype(np.int64) - 1) % len(LABEL_COLOURS)]
             rgb[on] = (rgb[on] * (1 - opacity) + colours * opacity).astype(np.uint8)
+    return rgb
+
+
+def pixel_mm(spacing, plane: str) -> tuple[float, float]:
+    """(row, col) size in mm of a pixel of a plane shown by :func:`plane_of`."""
     sx, sy, sz = spacing
-    row_mm, col_mm = {"axial": (sy, sx), "coronal": (sz, sx), "sagittal": (sz, sy)}[plane]
+    return {"axial": (sy, sx), "coronal": (sz, sx), "sagittal": (sz, sy)}[plane]
+
+
+def render_png(volume_arr, spacing, plane, index, *, level, width, labels_arr=None, opacity=0.45,
+               max_size=512) -> bytes:
+    """PNG bytes of one windowed plane, scaled to square pixels in mm, labels blended in colour."""
+    from PIL import Image
+
+    rgb = render_rgb(volume_arr, plane, index, level=level, width=width, labels_arr=labels_arr, opacity=opacity)
+    row_mm, col_mm = pixel_mm(spacing, plane)
     h_mm, w_mm = rgb.shape[0] * row_mm, rgb.shape[1] * col_mm
     scale = max_size / max(h_mm, w_mm)
     size = (max(1, int(round(w_mm * scale))), max(1, int(round(h_mm * scale))))
@@ -74,6 +85,24 @@ class VolumeViewer:
     plane : {"axial", "coronal", "sagittal"}
     window : str or (level, width)
         A preset of :data:`ctkit.render.WINDOWS` or HU values.
+    index : int, optional
+        Slice index (default: the middle slice).
+    readout : bool, optional
+        Show the slice in an ipympl canvas that reads out, under the mouse,
+        the voxel index, its position in mm, its HU and its label (the
+        mouse wheel steps through the slices). ``None`` (default): when
+        ipympl is installed (the ``widgets`` extra installs it), else a
+        plain picture; ``True`` requires ipympl.
+    canvas_px : int
+        Size in pixels of the read-out canvas.
+
+    Attributes
+    ----------
+    cursor : dict or None
+        What the read-out shows: ``ijk`` (voxel index), ``world_mm``
+        (voxel centre in mm), ``HU`` and ``label`` (None without a label
+        map) of the voxel under the mouse; None when the mouse is off the
+        slice.
 
     Notes
     -----
@@ -93,8 +122,22 @@ class VolumeViewer:
     """
 
     def __init__(self, volume: sitk.Image, *, labels: sitk.Image | None = None, plane: str = "axial",
-                 window="bone", index: int | None = None):
+                 window="bone", index: int | None = None, readout: bool | None = None, canvas_px: int = 480):
         ipw = require_ipywidgets()
+        self._canvas = None
+        self.cursor = None
+        self._cursor_px = (0.0, 0.0)
+        if readout is None:
+            try:
+                require_ipympl()
+                readout = True
+            except MissingDependencyError:
+                readout = False
+        if readout:
+            from .edit import SliceCanvas  # edit imports this module: import it here
+
+            self._canvas = SliceCanvas(size_px=int(canvas_px), css_class="ctkit-viewer-canvas")
+            self._canvas.on_mouse(self._on_mouse)
         self._geom = geometry(volume)
         self._arr = sitk.GetArrayFromImage(volume)
         self._labels = None
@@ -105,15 +148,18 @@ class VolumeViewer:
         self._w_level = ipw.FloatText(value=WINDOWS["bone"][0], description="level (HU)")
         self._w_width = ipw.BoundedFloatText(value=WINDOWS["bone"][1], min=1, max=10000, description="width (HU)")
         self._w_opacity = ipw.FloatSlider(value=0.45, min=0, max=1, step=0.05, description="labels")
-        self._w_image = ipw.Image(format="png")
+        self._w_image = ipw.Image(format="png") if self._canvas is None else None
         self._w_info = ipw.HTML()
+        self._w_readout = ipw.HTML(value="" if self._canvas is None else "point at the slice for HU")
+        self._w_readout.add_class("ctkit-viewer-readout")
         self._updating = False
         for w in (self._w_plane, self._w_slice, self._w_level, self._w_width, self._w_opacity):
             w.observe(self._on_change, names="value")
         self._w_window.observe(self._on_window, names="value")
         controls = ipw.VBox([self._w_plane, self._w_slice, self._w_window, self._w_level, self._w_width,
-                             self._w_opacity, self._w_info])
-        self.widget = ipw.HBox([self._w_image, controls])
+                             self._w_opacity, self._w_info, self._w_readout])
+        view = self._w_image if self._canvas is None else self._canvas.widget
+        self.widget = ipw.HBox([view, controls])
         self.set_labels(labels)
         self.set_params(plane=plane, window=window, index=index)
 
@@ -170,7 +216,7 @@ class VolumeViewer:
             self._labels = sitk.GetArrayFromImage(labels)
         else:
             self._labels = None
-        if hasattr(self, "_w_image"):
+        if hasattr(self, "_w_info"):
             self.refresh()
 
     @property
@@ -194,7 +240,15 @@ class VolumeViewer:
     def refresh(self) -> None:
         """Redraw the current view."""
         p = self.get_params()
-        self._w_image.value = self.png()
+        if self._canvas is None:
+            self._w_image.value = self.png()
+        else:
+            level, width = p["window"]
+            rgb = render_rgb(self._arr, p["plane"], p["index"], level=level, width=width,
+                             labels_arr=self._labels, opacity=p["opacity"])
+            self._canvas.show(rgb, pixel_mm(self._geom.spacing, p["plane"]))
+            if self.cursor is not None:
+                self._read_out(*self._cursor_px)
         hu = plane_of(self._arr, p["plane"], p["index"])
         self._w_info.value = (f"{p['plane']} slice {p['index']} / {self._n_slices(p['plane']) - 1}; "
                               f"HU {int(hu.min())} .. {int(hu.max())}")
@@ -215,6 +269,47 @@ class VolumeViewer:
             self._w_window.value = "custom"
             self._updating = False
         self.refresh()
+
+    # -- the read-out under the mouse -------------------------------------------------------------
+    def _on_mouse(self, kind, row, col, event) -> None:
+        if kind == "scroll":
+            step = int(np.sign(getattr(event, "step", 0) or 0))
+            if step:
+                self._w_slice.value = min(max(self._w_slice.value + step, 0), self._w_slice.max)
+            return
+        if kind == "leave" or row is None:
+            self.cursor = None
+            self._w_readout.value = ""
+            return
+        if kind in ("move", "drag", "press"):
+            self._read_out(row, col)
+
+    def _read_out(self, row: float, col: float) -> None:
+        """Show (and keep in :attr:`cursor`) the voxel at pixel (row, col) of the current slice."""
+        from .edit import plane_to_index
+
+        p = self.get_params()
+        ijk = plane_to_index(self._geom.size, p["plane"], p["index"], row, col)
+        i, j, k = (int(np.clip(np.floor(v + 0.5), 0, n - 1)) for v, n in zip(ijk, self._geom.size))
+        world = index_to_world(self._geom, np.array([[i, j, k]], float))[0]
+        hu = int(self._arr[k, j, i])
+        label = None if self._labels is None else int(self._labels[k, j, i])
+        self._cursor_px = (row, col)
+        self.cursor = {"ijk": (i, j, k), "world_mm": tuple(round(float(v), 3) for v in world), "HU": hu,
+                       "label": label}
+        x, y, z = self.cursor["world_mm"]
+        text = f"voxel ({i}, {j}, {k}) &middot; ({x:.1f}, {y:.1f}, {z:.1f}) mm: <b>{hu} HU</b>"
+        if label is not None:
+            text += f" &middot; label {label}"
+        self._w_readout.value = text
+
+    def close(self) -> None:
+        """Close the viewer's widgets."""
+        from .edit import _close_all
+
+        if self._canvas is not None:
+            self._canvas.close()
+        _close_all(self.widget)
 
     def _repr_mimebundle_(self, **kwargs):
         return mime_bundle(self, f"VolumeViewer({self.get_params()})", **kwargs)

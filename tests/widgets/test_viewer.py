@@ -53,3 +53,46 @@ def test_label_overlay_on_the_same_grid_only():
     assert (np.abs(rgb[..., 0] - rgb[..., 2]) > 30).any()  # coloured pixels where the label is
     with pytest.raises(ParameterError, match="grid"):
         v.set_labels(array_to_image(np.zeros((2, 2, 2), np.uint8)))
+
+
+def _send(v: VolumeViewer, typ: str, row: float, col: float, step: float = 0) -> None:
+    """A mouse message as ipympl's front end sends it, over pixel (row, col) of the slice."""
+    canvas = v._canvas.widget
+    rmm, cmm = v._canvas._pixel_mm
+    x, y = v._canvas.ax.transData.transform((col * cmm, row * rmm))
+    msg = {"type": typ, "x": float(x), "y": float(canvas.get_renderer().height - y), "button": 0, "buttons": 0,
+           "modifiers": []}
+    if typ == "scroll":
+        msg["step"] = step
+    canvas._handle_message(canvas, msg, [])
+
+
+def test_readout_under_the_mouse_names_the_voxel_its_hu_and_label():
+    k, j, i = np.mgrid[0:10, 0:20, 0:30]
+    arr = (i + 30 * j + 600 * k - 1000).astype(np.int16)  # every voxel's HU says where it is
+    img = array_to_image(arr, spacing=(0.5, 0.5, 2.0), origin=(10.0, 20.0, 30.0))
+    lab = array_to_image((i >= 15).astype(np.uint8) * 3, reference=img)
+    v = VolumeViewer(img, labels=lab, canvas_px=200)
+    try:
+        assert v._canvas is not None and v.cursor is None
+        _send(v, "motion_notify", 7, 21)  # axial slice 5: row = j, col = i
+        assert v.cursor == {"ijk": (21, 7, 5), "world_mm": (20.5, 23.5, 40.0), "HU": 21 + 210 + 3000 - 1000,
+                            "label": 3}
+        assert "2231 HU" in v._w_readout.value and "label 3" in v._w_readout.value
+        _send(v, "scroll", 7, 21, step=1)  # the wheel steps to slice 6, the read-out follows
+        assert v.get_params()["index"] == 6 and v.cursor["ijk"] == (21, 7, 6) and v.cursor["HU"] == 2831
+        v.set_params(plane="coronal", index=4)  # row 0 is the top (last z) slice
+        _send(v, "motion_notify", 0, 2)
+        assert v.cursor["ijk"] == (2, 4, 9) and v.cursor["label"] == 0
+        _send(v, "motion_notify", 500, 500)  # off the picture
+        assert v.cursor is None and v._w_readout.value == ""
+    finally:
+        v.close()
+
+
+def test_readout_can_be_turned_off_for_a_plain_picture():
+    v = VolumeViewer(volume(), readout=False)
+    assert v._canvas is None and v._w_image.value[:4] == b"\x89PNG"
+    v.set_params(index=2)
+    assert v.get_params()["index"] == 2
+    v.close()
