@@ -607,6 +607,14 @@ class Scene:
             actor.SetVisibility(not empty)
         return self.render()
 
+    def actor(self, name: str):
+        """The actor showing the mesh named ``name`` in :meth:`update` (None if never shown)."""
+        return self._actors.get(name)
+
+    def has_actor(self, name: str) -> bool:
+        """Whether a mesh named ``name`` has been shown (has an actor)."""
+        return name in self._actors
+
     def render(self) -> bytes:
         """Render the scene, put the PNG into :attr:`image` and return it."""
         t0 = time.perf_counter()

@@ -678,7 +678,7 @@ class MaterialWidget(JobWidget, _CutView):
                 if not clim[1] > clim[0]:
                     clim = (clim[0], clim[0] + 1e-6)
                 scene.styles["von_mises"]["clim"] = clim
-                actor = scene._actors.get("von_mises")
+                actor = scene.actor("von_mises")
                 if actor is not None:
                     actor.mapper.scalar_range = clim
             self._show_meshes({name: (cut if name == colour else None) for name in _SCALARS}, colour,
@@ -690,7 +690,7 @@ class MaterialWidget(JobWidget, _CutView):
         self.last_update.update(render_s=scene.last_render_s, update_s=t1 - t0, shown=colour, done=t1)
 
     def _colour_bar(self, colour: str) -> None:
-        self._set_colour_bar(_SCALARS[colour][0], self._scene._actors.get(colour), fmt="%.3g")
+        self._set_colour_bar(_SCALARS[colour][0], self._scene.actor(colour), fmt="%.3g")
 
     # -- callbacks (any thread) ------------------------------------------------------------------
     def _control_value(self, key: str, value):

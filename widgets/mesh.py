@@ -283,7 +283,7 @@ class _CutView:
         opacity) when the actor ``active`` is there: before the render for an actor there already, after
         making it for a new one (then rendered again)."""
         scene = self._scene
-        fresh = active is not None and active not in scene._actors
+        fresh = active is not None and not scene.has_actor(active)
         if not fresh:
             dress()
         scene.update(meshes)
@@ -944,7 +944,7 @@ class MeshWidget(JobWidget, _CutView):
 
     def _dress(self, active, p) -> None:
         """Opacity and colour bar of the mesh actor ``active``."""
-        actor = self._scene._actors.get(active) if active else None
+        actor = self._scene.actor(active) if active else None
         if actor is not None:
             actor.GetProperty().SetOpacity(float(p["opacity"]))
         title = METRIC_STYLES[p["color_by"]][0] if actor is not None and p["color_by"] in METRIC_STYLES else None
