@@ -19,10 +19,11 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import pyvista as pv
@@ -32,6 +33,7 @@ from .errors import CTKitError, InputError, MissingDependencyError, ParameterErr
 __all__ = [
     "CalculixRun",
     "CalculixError",
+    "SolveCancelled",
     "run_calculix",
     "static_step",
     "FrdBlock",
@@ -102,6 +104,48 @@ class CalculixError(CTKitError):
         self.run = run
 
 
+class SolveCancelled(CalculixError):
+    """The ``progress`` callback of :func:`run_calculix` returned ``False``: ccx was stopped."""
+
+
+#: ccx's stdout lines that mark the stages of a linear static run -> (fraction done, what it does next).
+_CCX_STAGES = (
+    ("STEP", 0.2, "reading the step"),
+    ("Determining the structure of the matrix", 0.25, "setting up the matrix structure"),
+    ("stiffness/mass contributions", 0.35, "assembling the stiffness matrix"),
+    ("Factoring the system of equations", 0.45, "factoring the system of equations"),
+    ("stress calculation", 0.9, "computing stresses"),  # the second one, after the solve
+    ("Job finished", 1.0, "done"),
+)
+
+
+class _CcxProgress:
+    """Turns ccx's stdout lines into ``progress(fraction, message)`` stages (never backwards)."""
+
+    def __init__(self):
+        self.fraction, self.message = 0.0, "starting ccx"
+        self._new: list[tuple[float, str]] = [(0.0, self.message)]
+        self._lock = threading.Lock()
+
+    def feed(self, line: str) -> bool:
+        """True when ``line`` moved to a new stage."""
+        for key, frac, msg in _CCX_STAGES:
+            if key in line and frac > self.fraction:
+                if key == "stress calculation" and self.fraction < 0.45:
+                    return False  # the first one comes before the solve
+                with self._lock:
+                    self.fraction, self.message = frac, msg
+                    self._new.append((frac, msg))
+                return True
+        return False
+
+    def take(self) -> list[tuple[float, str]]:
+        """The stages reached since the last call (each is reported, however fast ccx went through it)."""
+        with self._lock:
+            new, self._new = self._new, []
+        return new
+
+
 def _ccx(executable) -> str:
     exe = executable or os.environ.get("CTKIT_CCX") or "ccx"
     path = shutil.which(str(exe))
@@ -138,6 +182,7 @@ def run_calculix(
     timeout: float | None = None,
     threads: int | None = None,
     executable: str | None = None,
+    progress: Callable[[float, str], object] | None = None,
 ) -> CalculixRun:
     """Run CalculiX's ``ccx`` on an ``.inp`` file in a work folder.
 
@@ -157,6 +202,11 @@ def run_calculix(
         default ccx's own choice.
     executable : str, optional
         The ccx program; default ``$CTKIT_CCX`` or ``ccx`` on PATH.
+    progress : callable, optional
+        ``progress(fraction, message)`` is called as ccx moves through its
+        stages (matrix structure, stiffness assembly, factoring, stresses;
+        read from its output) and at least every 0.5 s while it runs;
+        returning ``False`` stops ccx and raises :class:`SolveCancelled`.
 
     Returns
     -------
@@ -173,6 +223,8 @@ def run_calculix(
         ccx reported an ``*ERROR`` (quoted in the message, e.g. "nonpositive
         jacobian determinant in element 7"), exited abnormally, produced no
         results or ran out of time. ``err.run`` has the log and paths.
+    SolveCancelled
+        ``progress`` returned ``False`` (a :class:`CalculixError`).
 
     Examples
     --------
@@ -203,6 +255,8 @@ def run_calculix(
             raise ParameterError(f"timeout must be > 0 seconds, got {timeout!r}")
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1):
         raise ParameterError(f"threads must be a positive integer, got {threads!r}")
+    if progress is not None and not callable(progress):
+        raise ParameterError("progress must be callable as progress(fraction, message)")
     exe = _ccx(executable)
     job = src.stem
     wd = Path(workdir) if workdir is not None else src.parent / f"{job}_ccx"
@@ -223,23 +277,19 @@ def run_calculix(
         env["CCX_NPROC_STIFFNESS"] = str(int(threads))
     cmd = (exe, "-i", job)
     t0 = time.perf_counter()
-    try:
-        proc = subprocess.run(cmd, cwd=wd, capture_output=True, text=True, errors="replace",
-                              timeout=timeout, env=env, stdin=subprocess.DEVNULL)
-        log, rc = proc.stdout + (("\n" + proc.stderr) if proc.stderr else ""), proc.returncode
-        timed_out = False
-    except subprocess.TimeoutExpired as exc:
-        out = exc.stdout.decode(errors="replace") if isinstance(exc.stdout, bytes) else (exc.stdout or "")
-        log, rc, timed_out = out, -9, True
+    log, rc, timed_out, cancelled = _run_ccx(cmd, wd, env, timeout, progress)
     seconds = time.perf_counter() - t0
     log_path = wd / f"{job}.log"
     log_path.write_text(log)
     frd, dat = wd / f"{job}.frd", wd / f"{job}.dat"
+    if timed_out or cancelled:
+        for partial in (frd, dat):  # ccx was stopped mid-write: no half-written results
+            partial.unlink(missing_ok=True)
     errors, warnings = _messages(log, "*ERROR"), _messages(log, "*WARNING")
     finished = "Job finished" in log
-    ok = rc == 0 and finished and not errors and not timed_out
+    ok = rc == 0 and finished and not errors and not timed_out and not cancelled
     run = CalculixRun(
-        status="completed" if ok else "failed",
+        status="completed" if ok else ("cancelled" if cancelled else "failed"),
         returncode=int(rc),
         workdir=wd,
         inp=inp,
@@ -252,6 +302,9 @@ def run_calculix(
         seconds=seconds,
         command=cmd,
     )
+    if cancelled:
+        raise SolveCancelled(f"CalculiX on {src.name} was stopped by the progress callback after {seconds:.1f} s "
+                             f"(while {cancelled}). Log so far: {log_path}", run)
     if not ok:
         if timed_out:
             why = f"did not finish within {timeout:g} s"
@@ -266,6 +319,73 @@ def run_calculix(
                     "ctkit.mesh.tetrahedralize orients every element positively)")
         raise CalculixError(f"CalculiX on {src.name} {why}{hint}. Full log: {log_path}", run)
     return run
+
+
+def _run_ccx(cmd, wd, env, timeout, progress):
+    """Run ccx; its output, return code, whether it timed out, and the stage it was cancelled in (or None).
+
+    stdout and stderr are read on threads (so ccx never blocks on a full
+    pipe); the main loop watches the clock and calls ``progress``.
+    """
+    if progress is not None and shutil.which("stdbuf"):
+        cmd = ("stdbuf", "-oL", "-eL", *cmd)  # ccx's lines as it prints them, not when its buffer fills
+    proc = subprocess.Popen(cmd, cwd=wd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            errors="replace", env=env, stdin=subprocess.DEVNULL)
+    out: list[str] = []
+    err: list[str] = []
+    stages = _CcxProgress()
+
+    def read(stream, into, watch):
+        for line in stream:
+            into.append(line)
+            if watch:
+                stages.feed(line)
+        stream.close()
+
+    readers = [threading.Thread(target=read, args=(proc.stdout, out, True), daemon=True),
+               threading.Thread(target=read, args=(proc.stderr, err, False), daemon=True)]
+    for t in readers:
+        t.start()
+    t0 = time.perf_counter()
+    timed_out, cancelled = False, None
+    last_call = 0.0
+    try:
+        while proc.poll() is None:
+            if timeout is not None and time.perf_counter() - t0 > timeout:
+                timed_out = True
+                break
+            if progress is not None:
+                now = time.perf_counter()
+                new = stages.take()
+                if not new and now - last_call >= 0.5:
+                    new = [(stages.fraction, stages.message)]
+                for frac, message in new:
+                    last_call = now
+                    if progress(min(frac, 0.99), f"CalculiX: {message} ({now - t0:.1f} s)") is False:
+                        cancelled = message
+                        break
+                if cancelled:
+                    break
+            try:
+                proc.wait(timeout=0.05)  # returns as soon as ccx ends
+            except subprocess.TimeoutExpired:
+                pass
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+        for t in readers:
+            t.join(5.0)
+    text = "".join(out)
+    if err:
+        text += "\n" + "".join(err)
+    rc = -9 if timed_out else proc.returncode
+    if progress is not None and not (timed_out or cancelled) and rc == 0:
+        for frac, message in stages.take():  # the stages of the last moments
+            if frac < 1.0:
+                progress(frac, f"CalculiX: {message}")
+        progress(1.0, "CalculiX: done")
+    return text, rc, timed_out, cancelled
 
 
 # --------------------------------------------------------------------------- steps
@@ -708,6 +828,7 @@ def compression_test(
     workdir: str | os.PathLike | None = None,
     threads: int | None = None,
     timeout: float | None = None,
+    progress: Callable[[float, str], object] | None = None,
 ) -> FEResult:
     """Compress a meshed bone between two plates and solve it with CalculiX.
 
@@ -738,6 +859,13 @@ def compression_test(
     workdir : path, optional
         Where the ``.inp`` and ccx's files go; default a new temporary folder
         (removed after the results are read). Give one to keep the files.
+    threads, timeout : optional
+        Passed to :func:`run_calculix`.
+    progress : callable, optional
+        ``progress(fraction, message)`` while the model is written (to 5 %),
+        solved (ccx's stages, see :func:`run_calculix`; to 90 %) and its
+        results read; returning ``False`` stops the test and raises
+        :class:`SolveCancelled`.
 
     Returns
     -------
@@ -748,7 +876,8 @@ def compression_test(
     ctkit.errors.ParameterError
         Bad axis, both or neither of force and displacement negative, empty node sets.
     ctkit.fe.CalculixError
-        ccx failed (its message quoted) or is not installed.
+        ccx failed (its message quoted) or is not installed; :class:`SolveCancelled`
+        when ``progress`` returned ``False``.
     """
     import tempfile
 
@@ -770,6 +899,13 @@ def compression_test(
             "or pass materials=(E_MPa, nu)")
     if not slab_mm > 0:
         raise ParameterError(f"slab_mm must be positive, got {slab_mm}")
+    if progress is not None and not callable(progress):
+        raise ParameterError("progress must be callable as progress(fraction, message)")
+
+    def stage(fraction: float, message: str) -> None:
+        if progress is not None and progress(fraction, message) is False:
+            raise SolveCancelled(f"the compression test was stopped by the progress callback ({message})")
+
     from .mesh import orient_elements
 
     mesh, n_flipped = orient_elements(mesh)
@@ -818,9 +954,13 @@ def compression_test(
     folder = Path(tempfile.mkdtemp(prefix="ctkit-fe-")) if own_dir else Path(workdir)
     folder.mkdir(parents=True, exist_ok=True)
     try:
+        stage(0.0, "writing the CalculiX model")
         inp = write_mesh(mesh, folder / "compression.inp", node_sets=node_sets, materials=materials,
                          steps=step, heading="ctkit compression test")
-        run = run_calculix(inp, workdir=folder / "ccx", threads=threads, timeout=timeout)
+        stage(0.05, "starting CalculiX")
+        ccx_progress = None if progress is None else (lambda f, m: progress(0.05 + 0.85 * f, m))
+        run = run_calculix(inp, workdir=folder / "ccx", threads=threads, timeout=timeout, progress=ccx_progress)
+        stage(0.9, "reading the results")
         out = attach_results(mesh, run)
         totals = {b.set.upper(): b.values[0] for b in read_dat(run.dat) if b.ids is None}
         which = "LOADED" if displacement_mm is not None else "FIXED"
@@ -852,8 +992,11 @@ def compression_test(
                 "force_N": force_N, "displacement_mm": displacement_mm if force_N is None else None,
                 "fixed": fixed if isinstance(fixed, str) else f"{fixed_ids.size} nodes",
                 "loaded": loaded if isinstance(loaded, str) else f"{loaded_ids.size} nodes"}
-    return FEResult(out, run, axis, reaction, shortening, reaction / shortening,
-                    int(fixed_ids.size), int(loaded_ids.size), settings)
+    result = FEResult(out, run, axis, reaction, shortening, reaction / shortening,
+                      int(fixed_ids.size), int(loaded_ids.size), settings)
+    if progress is not None:
+        progress(1.0, f"done: stiffness {result.stiffness_N_per_mm:.4g} N/mm")
+    return result
 
 
 def _cell_nodes(mesh: pv.UnstructuredGrid):

@@ -143,6 +143,32 @@ def test_bad_arguments(tmp_path):
         static_step(forces={"TOP": (1.0, 2.0)})
 
 
+
+def test_progress_follows_ccx_stages_and_false_stops_it(ccx, tube, tmp_path):
+    from ctkit.fe import SolveCancelled, compression_test
+
+    seen = []
+    res = compression_test(tube, materials=(1000.0, 0.3), progress=lambda f, m: seen.append((f, m)))
+    fractions = [f for f, _ in seen]
+    assert fractions == sorted(fractions) and fractions[0] == 0.0 and fractions[-1] == 1.0
+    text = " | ".join(m for _, m in seen)
+    # ccx's own stages, read from its output as it prints them
+    for stage in ("writing the CalculiX model", "factoring the system of equations", "computing stresses",
+                  "reading the results", "done: stiffness"):
+        assert stage in text, text
+    assert res.stiffness_N_per_mm > 0
+
+    # a callback that says stop: ccx is stopped, no half-written results are left, the error says so
+    with pytest.raises(SolveCancelled, match="stopped by the progress callback") as err:
+        compression_test(tube, materials=(1000.0, 0.3), workdir=tmp_path / "stop",
+                         progress=lambda f, m: "starting ccx" not in m)
+    run = err.value.run
+    assert run.status == "cancelled" and run.frd is None and run.dat is None
+    assert not list((tmp_path / "stop" / "ccx").glob("*.frd"))
+    with pytest.raises(ParameterError, match="progress"):
+        run_calculix(tmp_path / "stop" / "compression.inp", progress="yes")
+
+
 FRD = """\
     1C
     2C                             4                                     1
