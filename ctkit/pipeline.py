@@ -818,7 +818,8 @@ def _step_fe(ctx, state, p, progress):
 
     if not shutil.which(os.environ.get("CTKIT_CCX", "ccx")):
         return {}, {"status": "skipped", "reason": "CalculiX (ccx) is not installed: sudo apt-get install calculix-ccx"}
-    res = fe.compression_test(state["mesh"], **_fe_kwargs(state["mesh"], p), workdir=ctx.workdir("fe"))
+    res = fe.compression_test(state["mesh"], **_fe_kwargs(state["mesh"], p), workdir=ctx.workdir("fe"),
+                              progress=lambda f, m: progress(f, m))
     vm = np.asarray(res.mesh.point_data["von_mises"], float)
     ok = vm[np.isfinite(vm)]
     info = {"status": "completed", "solver": "ccx", "seconds": res.run.seconds, "axis": res.axis,

@@ -17,7 +17,7 @@ from functools import partial
 import numpy as np
 
 from ctkit.errors import CTKitError, CTKitWarning, ParameterError
-from ctkit.fe import compression_test
+from ctkit.fe import SolveCancelled, compression_test
 from ctkit.material import DENSITY_KINDS, LAWS, Calibration, law as get_law, map_material
 
 from ._checks import check_choice, check_known, check_number, check_whole
@@ -90,8 +90,9 @@ class MaterialWidget(JobWidget, _CutView):
     the E histogram (log axis), the figures of the mapping and the mesh
     coloured by E (or density, HU) in a 3-D cut view. "Run compression test"
     solves the model between two plates in a background thread with a
-    progress bar; the view then shows the von Mises stress with its colour
-    bar, and the stiffness is read out.
+    progress bar that follows ccx's stages (assembly, factoring, stresses)
+    and a Cancel button; the view then shows the von Mises stress with its
+    colour bar, and the stiffness is read out.
 
     Parameters
     ----------
@@ -205,7 +206,9 @@ class MaterialWidget(JobWidget, _CutView):
         self._fe_cutter = None
         self._cutters: dict = {}
         self._warning = ""
-        self._ticker_stop = threading.Event()
+        self._cancel = threading.Event()
+        self._last_progress = 0.0
+        self.progress_log: list = []
         self.last_update: dict = {}
         self.last_run: dict = {}
 
@@ -243,6 +246,9 @@ class MaterialWidget(JobWidget, _CutView):
         self._w.update(self._cut.controls)
         self._wire_controls("material")
         self._job_controls(ipw, "material", run="Run compression test", run_width="200px", progress_width="180px")
+        self._w_cancel = classed(ipw.Button(description="Cancel", icon="stop", disabled=True,
+                                            layout=ipw.Layout(width="90px")), "ctkit-material-cancel")
+        self._w_cancel.on_click(lambda _: self.cancel())
         self._w_readout = classed(ipw.HTML(), "ctkit-material-readout")
         self._w_stiffness = classed(ipw.HTML(), "ctkit-material-stiffness")
         self._w_hist = classed(ipw.Image(format="png"), "ctkit-material-histogram")
@@ -259,7 +265,7 @@ class MaterialWidget(JobWidget, _CutView):
         mat_box = ipw.VBox([self._w["calibration"], self._w["slope"], self._w["intercept"], self._w["density"],
                             self._w["phantom"], self._w["law"], self._w["method"], self._w["n_bins"]])
         fe_box = ipw.VBox([self._w["axis"], self._w["strain"], self._w["slab_mm"], self._w["supports"],
-                           ipw.HBox([self._w_run, self._w_progress]), self._w_stiffness])
+                           ipw.HBox([self._w_run, self._w_cancel, self._w_progress]), self._w_stiffness])
         view_box = ipw.VBox([self._w["color_by"], self._cut.box])
         side = ipw.VBox([mat_box, fe_box, self._w_status, self._w_error])
         self.widget = ipw.VBox([ipw.HBox([ipw.VBox([self._scene.widget, view_box]), side]),
@@ -350,7 +356,8 @@ class MaterialWidget(JobWidget, _CutView):
 
     def observe(self, handler) -> None:
         """Call ``handler(change)`` on changes: ``change["name"]`` is ``"params"`` (old and new parameter
-        dicts), ``"state"`` of the compression test (``"idle"``, ``"running"``, ``"done"``, ``"failed"``)
+        dicts), ``"state"`` of the compression test (``"idle"``, ``"running"``, ``"done"``, ``"cancelled"``,
+        ``"failed"``)
         or ``"fe_result"`` (new: the stiffness in N/mm); ``change["owner"]`` is the widget.
 
         Handlers may run on a widget callback thread or the solver thread.
@@ -375,7 +382,7 @@ class MaterialWidget(JobWidget, _CutView):
 
     @property
     def state(self) -> str:
-        """State of the compression test: ``"idle"``, ``"running"``, ``"done"`` or ``"failed"``."""
+        """State of the compression test: ``"idle"``, ``"running"``, ``"done"``, ``"cancelled"`` or ``"failed"``."""
         return self._state
 
     @property
@@ -393,6 +400,8 @@ class MaterialWidget(JobWidget, _CutView):
         self.wait()
         if self.fe_stale:
             self.run(blocking=True)
+            if self.fe_stale:
+                raise SolveCancelled(self._error or "the compression test was cancelled; run it again")
         return self._fe
 
     def run(self, *, blocking: bool = False) -> None:
@@ -410,10 +419,20 @@ class MaterialWidget(JobWidget, _CutView):
                 return
             p = dict(self._params)
             key = self._key_fe(p)
-            self._begin_run(0.02)
-        self._ticker_stop.clear()
-        threading.Thread(target=self._tick, name="ctkit-fe-progress", daemon=True).start()
+            self._cancel.clear()
+            self.progress_log = []
+            self._begin_run(0.0)
         self._launch(partial(self._solve, p, key, raise_errors=blocking), blocking=blocking, name="ctkit-fe")
+
+    def cancel(self) -> None:
+        """Stop a running compression test (ccx is stopped within half a second; the last result stays)."""
+        if self._state == "running":
+            self._cancel.set()
+            self._w_status.value = "cancelling ..."
+
+    def _show_run_controls(self, running: bool) -> None:
+        self._w_run.disabled = running
+        self._w_cancel.disabled = not running
 
     def preview_png(self) -> bytes:
         """PNG of the 3-D view as last rendered."""
@@ -436,9 +455,9 @@ class MaterialWidget(JobWidget, _CutView):
 
     def close(self) -> None:
         """Free the 3-D plotter and close the ipywidgets (a running test finishes unseen)."""
+        self._cancel.set()
         self.wait(5.0)
         self._closed = True
-        self._ticker_stop.set()
         self._scene.close()
         _close_all(self.widget)
 
@@ -578,24 +597,26 @@ class MaterialWidget(JobWidget, _CutView):
     def _show_status(self) -> None:
         if self._state == "running":
             return
-        s = {"idle": "no compression test yet", "done": "compression test done", "failed": "compression test failed"}
+        s = {"idle": "no compression test yet", "done": "compression test done", "failed": "compression test failed",
+             "cancelled": "compression test cancelled" + ("; the last result is kept" if self._fe is not None else "")}
         text = s[self._state]
         if self._fe is not None and self.fe_stale:
             text += ": the parameters changed since; run it again"
         self._w_status.value = text
         self._w_stiffness.value = self._fe_text(html_out=True)
 
-    def _tick(self) -> None:
-        """Move the progress bar while ccx runs (it reports no progress): towards 95 %, then done."""
-        tau = max(0.5, self.mesh.n_cells / 20000.0)
-        while not self._ticker_stop.wait(0.2):
-            t = time.perf_counter() - self._run_t0
-            with self._lock:
-                if self._state != "running" or self._ticker_stop.is_set():
-                    return
-                with self._quiet():
-                    self._w_progress.value = 0.05 + 0.9 * (1.0 - math.exp(-t / tau))
-                self._w_status.value = f"solving with CalculiX ... {t:.1f} s"
+    def _progress(self, fraction: float, message: str):
+        """The compression test's progress (:func:`ctkit.fe.compression_test`); False once cancelled."""
+        self.progress_log.append((float(fraction), str(message)))
+        now = time.perf_counter()
+        if now - self._last_progress > 0.1 or fraction >= 1.0 or len(self.progress_log) == 1:
+            self._last_progress = now
+            with self._quiet():
+                self._w_progress.value = min(max(float(fraction), 0.0), 1.0)
+            if not self._cancel.is_set():
+                self._w_status.value = html.escape(f"compression test {100 * fraction:.0f}%: {message} "
+                                                   f"({now - self._run_t0:.1f} s)")
+        return not self._cancel.is_set()
 
     def _solve(self, p: dict, key: tuple, *, raise_errors: bool = False) -> None:
         try:
@@ -605,16 +626,17 @@ class MaterialWidget(JobWidget, _CutView):
             length = float(np.ptp(np.asarray(mapped.points)[:, a]))
             res = compression_test(mapped, axis=p["axis"], displacement_mm=p["strain"] * length,
                                    slab_mm=p["slab_mm"], supports=p["supports"], threads=self.threads,
-                                   timeout=self.timeout)
+                                   timeout=self.timeout, progress=self._progress)
+        except SolveCancelled:
+            self._end_run("cancelled", "warning")
+            return
         except Exception as exc:  # noqa: BLE001 - shown; raised to a blocking caller, logged on the thread
-            self._ticker_stop.set()
             self._end_run("failed", "danger", error=exc)
             if raise_errors:
                 raise
             if not isinstance(exc, CTKitError):
                 log.exception("the compression test failed")
             return
-        self._ticker_stop.set()
         self.last_run = {"seconds": time.perf_counter() - self._run_t0, "ccx_seconds": res.run.seconds,
                          "n_elements": int(mapped.n_cells)}
         with self._lock:

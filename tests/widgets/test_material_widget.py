@@ -1,5 +1,7 @@
 """MaterialWidget: calibration and law to moduli, the views, and the CalculiX compression test."""
 
+import threading
+
 import numpy as np
 import pytest
 import pyvista
@@ -158,6 +160,39 @@ def test_compression_test_runs_calculix_and_shows_von_mises():
         assert w.wait(60) and not w.fe_stale
         assert w.fe_result.displacement_mm == pytest.approx(0.032)
         assert "image/png" in w._repr_mimebundle_()
+        # the progress bar followed ccx's own stages
+        stages = " | ".join(m for _, m in w.progress_log)
+        assert "factoring the system of equations" in stages and w.progress_log[-1][0] == 1.0
+    finally:
+        w.close()
+
+
+def test_cancel_stops_calculix_and_keeps_the_last_result():
+    w = MaterialWidget(prism(), ct(1000), strain=0.001, slab_mm=0.5, view_size=VIEW)
+    try:
+        w.run(blocking=True)
+        first = w.fe_result
+        assert w._w_cancel.disabled
+        w.set_params(strain=0.002)
+        started = threading.Event()
+        orig = w._progress
+
+        def progress(fraction, message):  # cancel as soon as ccx has started, as the button would
+            if "CalculiX" in message and not started.is_set():
+                started.set()
+                assert not w._w_cancel.disabled
+                w._w_cancel.click()
+            return orig(fraction, message)
+
+        w._progress = progress
+        w.run()
+        assert w.wait(60)
+        assert started.is_set() and w.state == "cancelled" and w.fe_stale
+        assert "cancelled" in w._w_status.value and w._w_cancel.disabled and not w._w_run.disabled
+        assert w._fe is first  # the last result stays
+        w._progress = orig
+        w.run(blocking=True)  # and a new run works
+        assert w.state == "done" and w.fe_result.displacement_mm == pytest.approx(0.032)
     finally:
         w.close()
 
