@@ -10,6 +10,7 @@ Run: python benchmarks/bench_widgets_fe.py
 import os
 import statistics
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -77,5 +78,35 @@ t = time.perf_counter()
 m.run(blocking=True)
 print(f"  compression test: {time.perf_counter() - t:.2f} s (ccx {m.last_run['ccx_seconds']:.2f} s), "
       f"stiffness {m.fe_result.stiffness_N_per_mm:.4g} N/mm")
+stages = {}
+for frac, msg in m.progress_log:
+    stages.setdefault(msg.split(" (")[0], frac)
+print("  progress stages seen: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in stages.items()))
+# cancel half-way through the factorisation: time from the click to the widget being ready again
+m.set_params(strain=2 * m.get_params()["strain"])
+clicked = {}
+orig = m._progress
+
+
+def click_cancel():
+    time.sleep(0.1)
+    clicked["t"] = time.perf_counter()
+    m._w_cancel.click()  # as the user does: from another thread, between two progress reports
+
+
+def cancel_when_factoring(frac, msg):
+    if "factoring" in msg and "thread" not in clicked:
+        clicked["thread"] = threading.Thread(target=click_cancel)
+        clicked["thread"].start()
+    return orig(frac, msg)
+
+
+m._progress = cancel_when_factoring
+m.run()
+m.wait(120)
+m._progress = orig
+if "t" in clicked:
+    print(f"  Cancel clicked while ccx factors -> ccx stopped, widget ready again: {1000 * (time.perf_counter() - clicked['t']):.0f} ms "
+          f"(state {m.state})")
 print(f"  ratio new mapping / cached: {fresh / remap:.2f}")
 m.close()
