@@ -59,6 +59,33 @@ class JobWidget(QuietControls):
         self._closed = False
         self._run_t0 = 0.0
 
+    def _init_cancel(self, what: str) -> None:
+        """Make the job cancellable: :meth:`cancel`, :meth:`_progress` (its progress callback, which
+        returns False once cancelled) and ``progress_log``; ``what`` names the job in the status line."""
+        self._cancel = threading.Event()
+        self._last_progress = 0.0
+        self._job_name = what
+        self.progress_log: list = []
+
+    def cancel(self) -> None:
+        """Stop a running job at its next progress report (the previous result stays)."""
+        if self._state == "running":
+            self._cancel.set()
+            self._w_status.value = "cancelling ..."
+
+    def _progress(self, fraction: float, message: str):
+        """The job's ``progress(fraction, message)``: the bar and the status line; False once cancelled."""
+        self.progress_log.append((float(fraction), str(message)))
+        now = time.perf_counter()
+        if now - self._last_progress > 0.1 or fraction >= 1.0 or len(self.progress_log) == 1:
+            self._last_progress = now
+            with self._quiet():
+                self._w_progress.value = min(max(float(fraction), 0.0), 1.0)
+            if not self._cancel.is_set():
+                self._w_status.value = html.escape(f"{self._job_name} {100 * fraction:.0f}%: {message} "
+                                                   f"({now - self._run_t0:.1f} s)")
+        return not self._cancel.is_set()
+
     def _job_controls(self, ipw, prefix: str, *, run: str, run_width: str, progress_width: str) -> None:
         """The run button (labelled ``run``, calling :meth:`run`), the progress bar, the status line and the
         error line, with CSS classes ``ctkit-{prefix}-run``, ``-progress``, ``-status``, ``-error``."""

@@ -9,7 +9,6 @@ import logging
 import math
 import re
 import textwrap
-import threading
 import time
 import warnings
 from functools import partial
@@ -206,9 +205,7 @@ class MaterialWidget(JobWidget, _CutView):
         self._fe_cutter = None
         self._cutters: dict = {}
         self._warning = ""
-        self._cancel = threading.Event()
-        self._last_progress = 0.0
-        self.progress_log: list = []
+        self._init_cancel("compression test")
         self.last_update: dict = {}
         self.last_run: dict = {}
 
@@ -426,9 +423,7 @@ class MaterialWidget(JobWidget, _CutView):
 
     def cancel(self) -> None:
         """Stop a running compression test (ccx is stopped within half a second; the last result stays)."""
-        if self._state == "running":
-            self._cancel.set()
-            self._w_status.value = "cancelling ..."
+        super().cancel()
 
     def _show_run_controls(self, running: bool) -> None:
         self._w_run.disabled = running
@@ -604,19 +599,6 @@ class MaterialWidget(JobWidget, _CutView):
             text += ": the parameters changed since; run it again"
         self._w_status.value = text
         self._w_stiffness.value = self._fe_text(html_out=True)
-
-    def _progress(self, fraction: float, message: str):
-        """The compression test's progress (:func:`ctkit.fe.compression_test`); False once cancelled."""
-        self.progress_log.append((float(fraction), str(message)))
-        now = time.perf_counter()
-        if now - self._last_progress > 0.1 or fraction >= 1.0 or len(self.progress_log) == 1:
-            self._last_progress = now
-            with self._quiet():
-                self._w_progress.value = min(max(float(fraction), 0.0), 1.0)
-            if not self._cancel.is_set():
-                self._w_status.value = html.escape(f"compression test {100 * fraction:.0f}%: {message} "
-                                                   f"({now - self._run_t0:.1f} s)")
-        return not self._cancel.is_set()
 
     def _solve(self, p: dict, key: tuple, *, raise_errors: bool = False) -> None:
         try:

@@ -12,7 +12,6 @@ import html
 import logging
 import math
 import textwrap
-import threading
 import time
 from functools import partial
 
@@ -520,9 +519,7 @@ class MeshWidget(JobWidget, _CutView):
         self._result_key = None
         self._hist_png = b""
         self._display = None
-        self._cancel = threading.Event()
-        self._last_progress = 0.0
-        self.progress_log: list = []
+        self._init_cancel("meshing")
         self.last_run: dict = {}
         self.last_update: dict = {}
         self._diag = None
@@ -697,9 +694,7 @@ class MeshWidget(JobWidget, _CutView):
 
     def cancel(self) -> None:
         """Stop a running fTetWild at its next progress report (the previous mesh stays)."""
-        if self._state == "running":
-            self._cancel.set()
-            self._w_status.value = "cancelling ..."
+        super().cancel()
 
     # -- results ------------------------------------------------------------------------------
     @property
@@ -825,18 +820,6 @@ class MeshWidget(JobWidget, _CutView):
             if self.stale:
                 text += " &mdash; <b>parameters changed since: press Run</b>"
         self._w_status.value = text
-
-    def _progress(self, fraction: float, message: str):
-        self.progress_log.append((float(fraction), str(message)))
-        now = time.perf_counter()
-        if now - self._last_progress > 0.1 or fraction >= 1.0 or len(self.progress_log) == 1:
-            self._last_progress = now
-            with self._quiet():
-                self._w_progress.value = min(max(float(fraction), 0.0), 1.0)
-            if not self._cancel.is_set():
-                self._w_status.value = html.escape(f"meshing {100 * fraction:.0f}%: {message} "
-                                                   f"({now - self._run_t0:.1f} s)")
-        return not self._cancel.is_set()
 
     def _mesh(self, kwargs: dict, key: tuple, *, raise_errors: bool = False) -> None:
         try:
