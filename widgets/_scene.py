@@ -85,28 +85,31 @@ meanwhile (the turn buttons and resets move it, and win). Without trame-vtk
 the toggle says what to install and stays on ``picture``; an export that
 fails is shown under the view, not raised.
 
-A live trame view (not offered)
--------------------------------
-pyvista's server backends were tried in JupyterLab 4.6.7 with Debian's
-headless Chromium (``pl.show(jupyter_backend=B, return_viewer=True)`` for B
-in ``client``, ``server``, ``trame``, with ``VTK_WASM_DIR_OVERRIDE`` naming an
-empty folder): each started an aiohttp trame server inside the kernel
-(through ``nest_asyncio2`` on the main thread) and returned an iframe on
-``http://localhost:PORT``. 8 s after the cell ran, all three still showed
-"Loading..."; in a longer run of ``server`` the view had drawn 11 s after it
-and turned under a mouse drag (rendered in the kernel), and no request
-left the machine. It is not wired into :class:`Scene`:
-it works only where the browser reaches that port (the same machine, or
-jupyter-server-proxy on JupyterHub/Binder, which was not exercised here),
-not where only the notebook server's port is reachable, nor in exported
-notebooks; it patches the
-kernel's event loop; and every slider frame would have to be pushed to a
-second view. The offline view above turns on the client with none of that.
+A live trame view (``live``)
+---------------------------
+The third mode shows the same plotter through pyvista's trame ``server``
+backend (trame-pyvista): an aiohttp trame server in the kernel (started on
+the main thread's loop, where every render happens) streams images rendered
+in the kernel to an iframe, and mouse drags in the iframe turn the kernel's
+camera. Every render of the scene (a slider move) is pushed to it. The
+browser must reach the trame server: through jupyter-server-proxy
+(installed with the ``widgets`` extra; the iframe loads
+``<prefix><port>/index.html`` with pyvista's ``server_proxy_prefix``,
+``/proxy/`` by default, ``$JUPYTERHUB_SERVICE_PREFIX/proxy/`` on
+JupyterHub/Binder, or ``$PYVISTA_TRAME_SERVER_PROXY_PREFIX``), or, without it,
+directly on ``http://localhost:PORT`` (a browser on the kernel's machine).
+Measured here in JupyterLab 4.7 + headless Chromium: first frame 3-5 s
+after the toggle (the trame server starts once per kernel), a drag turns
+the view, a new render reaches it in 0.25-0.5 s. Exported notebooks and
+Voila apps without the proxy keep ``picture`` / ``rotate``, which need no
+server route. When trame-pyvista or anywidget is missing, the toggle says
+what to install and stays on ``picture``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import ctypes.util
 import html
 import importlib.util
@@ -259,10 +262,80 @@ def _prefer_egl() -> None:
 #: Direction from the focal point to the camera: in front (-y in LPS), to the right and above.
 DEFAULT_VIEW = (0.55, -1.0, 0.45)
 
-#: The views :class:`Scene` shows: the PNG picture, or the offline vtk.js view the mouse turns.
-MODES = ("picture", "rotate")
+#: The views :class:`Scene` shows: the PNG picture, the offline vtk.js view the mouse turns, or the live
+#: trame view rendered in the kernel.
+MODES = ("picture", "rotate", "live")
 
 _NEEDS_TRAME_VTK = "the rotatable view needs trame-vtk: pip install 'ctkit-fe[widgets]'"
+_NEEDS_TRAME_PYVISTA = "the live view needs trame-pyvista and anywidget: pip install 'ctkit-fe[widgets]'"
+
+
+def _live_available() -> None:
+    """Raise MissingDependencyError unless the live trame view can be made here."""
+    missing = [m for m in ("trame_pyvista", "anywidget", "trame_vtk") if importlib.util.find_spec(m) is None]
+    if missing:
+        raise MissingDependencyError(f"{_NEEDS_TRAME_PYVISTA} (missing: {', '.join(missing)})")
+
+
+def _trame_quiet_argv():
+    """A context in which ``sys.argv`` is the program name only (trame parses it when a server starts)."""
+    argv = sys.argv
+
+    class _Argv:
+        def __enter__(self):
+            sys.argv = argv[:1]
+
+        def __exit__(self, *exc):
+            sys.argv = argv
+
+    return _Argv()
+
+
+def live_server():
+    """trame-pyvista's Jupyter server: ``(server, None)`` when it runs, else ``(server, ready_future)``.
+
+    Main thread only, inside the kernel's running asyncio loop: the server
+    is started as a task on that loop (trame-pyvista's own launcher would run
+    the loop re-entrantly through nest_asyncio2, which breaks the kernel
+    when called from a loop callback, as widget jobs are). trame-vtklocal,
+    which the server loads, would download VTK WebAssembly at start unless
+    ``VTK_WASM_DIR_OVERRIDE`` names a folder: one is made if unset.
+    """
+    _live_available()
+    asyncio.get_running_loop()  # RuntimeError without one: no kernel to serve from
+    if "VTK_WASM_DIR_OVERRIDE" not in os.environ:
+        import tempfile
+
+        os.environ["VTK_WASM_DIR_OVERRIDE"] = tempfile.mkdtemp(prefix="ctkit-vtk-wasm-")
+    import pyvista as pv
+
+    with _trame_quiet_argv():
+        from trame_pyvista.jupyter import get_server, launch_server
+
+        server = get_server(name=pv.global_theme.trame.jupyter_server_name)
+        if server.running:
+            return server, None
+        server = launch_server(server)
+    return server, server.ready
+
+
+def live_widget(plotter):
+    """The live trame view of ``plotter`` (trame-pyvista's ``server`` mode) as an ipywidget; the server runs.
+
+    Main thread only. The iframe goes through jupyter-server-proxy when it is
+    installed or ``PYVISTA_TRAME_SERVER_PROXY_PREFIX`` is set (pyvista's
+    ``server_proxy_prefix``), else straight to ``localhost``.
+    """
+    import pyvista as pv
+
+    theme = pv.global_theme.trame
+    proxy = bool(theme.server_proxy_enabled) or importlib.util.find_spec("jupyter_server_proxy") is not None
+    with _trame_quiet_argv():
+        from trame_pyvista.jupyter import show_trame
+
+        return show_trame(plotter, mode="server", add_menu=False, server_proxy_enabled=proxy,
+                          server_proxy_prefix=theme.server_proxy_prefix if proxy else None)
+
 
 # The exported document loads nothing from the network: vtk.js only needs inline scripts
 # and styles, and data:/blob: URLs (its viewer would otherwise fetch favicons from the web).
@@ -434,13 +507,16 @@ class Scene:
         The picture (or the rotatable view), buttons turning the camera about
         the up axis, the view toggle and a line for notes.
     mode_toggle : ipywidgets.ToggleButtons
-        ``picture`` / ``rotate`` (CSS class ``ctkit-scene-mode``); in
+        ``picture`` / ``rotate`` / ``live`` (CSS class ``ctkit-scene-mode``); in
         :attr:`widget` when ``rotate`` is true.
     rotate_view : ipywidgets.HTML
         The rotatable view, an ``<iframe srcdoc>`` holding the vtk.js document
         (CSS class ``ctkit-scene-rotate``); empty in picture mode.
+    live_view : ipywidgets.Box
+        Holds the live trame view (CSS class ``ctkit-scene-live``), made on the
+        first switch to ``live`` and kept (hidden) until :meth:`close`.
     note : ipywidgets.HTML
-        Why the rotatable view is not available, or what went wrong (CSS class ``ctkit-scene-note``).
+        Why the rotatable or live view is not available, or what went wrong (CSS class ``ctkit-scene-note``).
     runner : MainThreadRunner
         Where :meth:`submit` sends its jobs.
     last_render_s : float or None
@@ -512,16 +588,26 @@ class Scene:
         rotate_tip = "turn the view with the mouse (vtk.js in the browser)"
         if importlib.util.find_spec("trame_vtk") is None:
             rotate_tip = _NEEDS_TRAME_VTK
+        live_tip = "rendered in the kernel, turned with the mouse (trame; the browser reaches the kernel " \
+                   "through jupyter-server-proxy)"
+        try:
+            _live_available()
+        except MissingDependencyError as exc:
+            live_tip = str(exc)
         self.mode_toggle = ipw.ToggleButtons(options=list(MODES), value="picture", tooltips=[
-            "a picture rendered in the kernel", rotate_tip], style={"button_width": "72px"})
+            "a picture rendered in the kernel", rotate_tip, live_tip], style={"button_width": "64px"})
         self.mode_toggle.add_class("ctkit-scene-mode")
         self.mode_toggle.observe(self._on_mode, names="value")
         self.rotate_view = ipw.HTML(layout=ipw.Layout(display="none"))
         self.rotate_view.add_class("ctkit-scene-rotate")
+        self.live_view = ipw.Box(layout=ipw.Layout(display="none"))
+        self.live_view.add_class("ctkit-scene-live")
+        self._live = None  # the trame widget, made on the first switch to "live"
+        self.last_live_s: float | None = None
         self.note = ipw.HTML(layout=ipw.Layout(display="none"))
         self.note.add_class("ctkit-scene-note")
         buttons = [left, right, home] + ([self.mode_toggle] if rotate else [])
-        self.widget = ipw.VBox([self.image, self.rotate_view, ipw.HBox(buttons), self.note])
+        self.widget = ipw.VBox([self.image, self.rotate_view, self.live_view, ipw.HBox(buttons), self.note])
 
     # -- plotter ---------------------------------------------------------------------------
     @property
@@ -631,6 +717,8 @@ class Scene:
         if self._mode == "rotate":
             self._show(rotatable=False)  # the new picture until the rotatable view follows
             self._schedule_export()
+        elif self._mode == "live" and self._live is not None:
+            self._live.viewer.update()  # the trame view shows the new frame
         return png
 
     def submit(self, job: Callable[[], object]) -> None:
@@ -652,14 +740,15 @@ class Scene:
     # -- the rotatable view ----------------------------------------------------------------
     @property
     def mode(self) -> str:
-        """``"picture"`` (the PNG) or ``"rotate"`` (the vtk.js view); see :meth:`set_mode`."""
+        """``"picture"`` (the PNG), ``"rotate"`` (the vtk.js view) or ``"live"`` (trame); see :meth:`set_mode`."""
         return self._mode
 
     def set_mode(self, mode: str) -> None:
-        """Show the picture (``"picture"``) or the rotatable view (``"rotate"``), as the toggle does.
+        """Show the picture (``"picture"``), the rotatable view (``"rotate"``) or the live view (``"live"``).
 
-        Switching to ``"rotate"`` exports the scene on the main thread (at once
-        when called there). When the export cannot be made (trame-vtk missing,
+        As the toggle does. Switching to ``"rotate"`` exports the scene on the
+        main thread (at once when called there); switching to ``"live"`` starts
+        the trame view there. When the view cannot be made (a package missing,
         an error), :attr:`note` says why and the scene stays on the picture.
         """
         if mode not in MODES:
@@ -679,6 +768,18 @@ class Scene:
 
     def _on_mode(self, change) -> None:
         mode = change["new"]
+        if mode == "live":
+            try:
+                _live_available()
+            except MissingDependencyError as exc:
+                self._fall_back(str(exc))
+                return
+            self._mode = "live"
+            self._cancel_export()
+            self._set_note("")
+            self.rotate_view.value = ""
+            self._export_runner.submit(self._live_job)
+            return
         if mode == "rotate":
             try:
                 _vtkjs()
@@ -700,7 +801,7 @@ class Scene:
         self._cancel_export()
         if self.mode_toggle.value != "picture":
             self.mode_toggle.value = "picture"
-        self._show(rotatable=False)
+        self._show()
         self.rotate_view.value = ""
         self._set_note(why)
 
@@ -708,9 +809,38 @@ class Scene:
         self.note.value = f'<span style="color:#a33">{html.escape(text)}</span>' if text else ""
         self.note.layout.display = None if text else "none"
 
-    def _show(self, *, rotatable: bool) -> None:
-        self.image.layout.display = "none" if rotatable else None
+    def _show(self, *, rotatable: bool = False, live: bool = False) -> None:
+        self.image.layout.display = "none" if rotatable or live else None
         self.rotate_view.layout.display = None if rotatable else "none"
+        self.live_view.layout.display = None if live else "none"
+
+    def _live_job(self) -> None:
+        """Make (once) and show the live trame view (main thread)."""
+        if self._mode != "live":
+            return
+        t0 = time.perf_counter()
+        try:
+            if self._live is None:
+                try:
+                    server, ready = live_server()
+                except RuntimeError:
+                    self._fall_back("the live view needs a running Jupyter kernel (an asyncio loop on the main "
+                                    "thread); showing the picture")
+                    return
+                if ready is not None:  # starting: come back when it serves
+                    ready.add_done_callback(lambda _: self._export_runner.submit(self._live_job))
+                    return
+                self._live = live_widget(self.plotter)
+                self.live_view.children = (self._live,)
+            else:
+                self._live.viewer.update()
+        except Exception as exc:  # noqa: BLE001 - shown under the view, not raised
+            log.warning("the live 3-D view failed", exc_info=exc)
+            self._fall_back(f"the live view failed ({type(exc).__name__}: {exc}); showing the picture")
+            return
+        if self._mode == "live":
+            self._show(live=True)
+        self.last_live_s = time.perf_counter() - t0
 
     def _schedule_export(self) -> None:
         """Export once the scene rests for ``rotate_delay`` s (at once without a main-thread loop)."""
@@ -763,9 +893,13 @@ class Scene:
         self._fall_back(f"the rotatable view failed ({type(exc).__name__}: {exc}); showing the picture")
 
     def close(self) -> None:
-        """Free the plotter and its OpenGL context."""
+        """Free the plotter and its OpenGL context (and the live view)."""
         self._mode = "picture"
         self._cancel_export()
+        if self._live is not None:
+            with contextlib.suppress(Exception):
+                self._live.close()
+            self._live = None
         if self._plotter is not None:
             self._plotter.close()
             self._plotter = None

@@ -3,6 +3,7 @@
 import asyncio
 import base64
 import html
+import importlib.util
 import io
 import json
 import re
@@ -75,17 +76,18 @@ def meshes(doc: str) -> list[tuple[int, list[str]]]:
 
 def test_default_mode_is_the_picture(scene):
     png = scene.update({"ball": ball()})
-    assert MODES == ("picture", "rotate") and scene.mode == "picture"
+    assert MODES == ("picture", "rotate", "live") and scene.mode == "picture"
     assert png[:4] == b"\x89PNG" and scene.image.value == png
     assert scene.rotate_view.value == "" and scene.rotate_view.layout.display == "none"
     assert scene.image.layout.display is None
     assert scene.exports == 0 and scene.last_export_s is None
     assert scene.mode_toggle.value == "picture" and "ctkit-scene-mode" in scene.mode_toggle._dom_classes
     assert "ctkit-scene-rotate" in scene.rotate_view._dom_classes
-    row = scene.widget.children[2]
+    assert "ctkit-scene-live" in scene.live_view._dom_classes and scene.live_view.layout.display == "none"
+    row = scene.widget.children[3]
     assert scene.mode_toggle in row.children and len(row.children) == 4  # turn left, right, home, toggle
     plain = Scene(window_size=(60, 40), rotate=False)
-    assert plain.mode_toggle not in plain.widget.children[2].children
+    assert plain.mode_toggle not in plain.widget.children[3].children
     plain.close()
 
 
@@ -202,6 +204,25 @@ def test_without_trame_vtk_the_toggle_stays_on_the_picture(scene, monkeypatch):
     assert scene.mode == "picture" and scene.mode_toggle.value == "picture"
     assert "pip install 'ctkit-fe[widgets]'" in html.unescape(scene.note.value)
     assert scene.exports == 0
+
+
+def test_live_view_needs_a_kernel_loop_and_trame_pyvista(scene, monkeypatch):
+    """Without a running asyncio loop on the main thread (a script, pytest) the live view says so and
+    stays on the picture; without trame-pyvista the toggle says what to install. (It is drawn, turned and
+    followed in a real JupyterLab by tests/widgets/test_browser_live.py.)"""
+    scene.update({"ball": ball()})
+    scene.set_mode("live")
+    assert scene.mode == "picture" and scene.mode_toggle.value == "picture"
+    assert "running Jupyter kernel" in scene.note.value and scene.image.layout.display is None
+    assert scene.live_view.layout.display == "none" and scene.live_view.children == ()
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "trame_pyvista" else real(name, *a))
+    scene.set_mode("live")
+    assert scene.mode == "picture" and "trame-pyvista" in scene.note.value and "pip install" in scene.note.value
+    monkeypatch.undo()
+    scene.set_mode("rotate")  # the other views still work
+    assert scene.mode == "rotate" and scene.note.value == ""
+    scene.set_mode("picture")
 
 
 def test_exports_wait_for_the_scene_to_rest_and_run_on_the_main_thread():
