@@ -159,6 +159,8 @@ def main(argv=None) -> int:
         ('"fast", input decimated 80 %', MeshSettings(**{**fast, "presimplify": 0.8}), {}),
         ('"fast", no input decimation', MeshSettings(**{**fast, "presimplify": 0.0}), {}),
         ('"fast", 2 optimisation passes', MeshSettings(**{**fast, "num_opt_iter": 2}), {}),
+        ('"fast", stop energy 10', MeshSettings(**{**fast, "stop_energy": 10.0}), {}),
+        ('"fast", envelope 3e-3', MeshSettings(**{**fast, "epsilon_fac": 3e-3}), {}),
         ('"fast" at the defaults\' count', "fast", dict(edge_length=0.02 * diag)),
     ]
     runs: dict[str, list] = {}
