@@ -523,6 +523,9 @@ class Scene:
         Seconds the last render and PNG encoding took.
     last_export_s : float or None
         Seconds the last export of the rotatable view took (in the kernel).
+    last_live_s : float or None
+        Seconds from the last switch to ``live`` to the live view being shown
+        (the first one includes starting the trame server).
     exports : int
         How many times the rotatable view was exported.
 
@@ -603,6 +606,7 @@ class Scene:
         self.live_view = ipw.Box(layout=ipw.Layout(display="none"))
         self.live_view.add_class("ctkit-scene-live")
         self._live = None  # the trame widget, made on the first switch to "live"
+        self._live_t0 = 0.0
         self.last_live_s: float | None = None
         self.note = ipw.HTML(layout=ipw.Layout(display="none"))
         self.note.add_class("ctkit-scene-note")
@@ -775,6 +779,7 @@ class Scene:
                 self._fall_back(str(exc))
                 return
             self._mode = "live"
+            self._live_t0 = time.perf_counter()
             self._cancel_export()
             self._set_note("")
             self.rotate_view.value = ""
@@ -818,7 +823,6 @@ class Scene:
         """Make (once) and show the live trame view (main thread)."""
         if self._mode != "live":
             return
-        t0 = time.perf_counter()
         try:
             if self._live is None:
                 try:
@@ -840,7 +844,7 @@ class Scene:
             return
         if self._mode == "live":
             self._show(live=True)
-        self.last_live_s = time.perf_counter() - t0
+        self.last_live_s = time.perf_counter() - self._live_t0
 
     def _schedule_export(self) -> None:
         """Export once the scene rests for ``rotate_delay`` s (at once without a main-thread loop)."""

@@ -2,7 +2,8 @@
 
 Same set-up as ``test_browser.py`` (its private JupyterLab fixture, comms over
 subshells on, Debian's Chromium driven by Playwright). The scene's toggle is
-switched to ``live``: trame-pyvista's server-rendered view, reached through
+switched to ``live`` (first with the kernel's own comm routing, then again
+with the callbacks on the subshell thread): trame-pyvista's server-rendered view, reached through
 jupyter-server-proxy (``/proxy/<port>/`` on the Lab server). It must draw in
 its iframe, turn when the mouse drags across it (the kernel's camera moves),
 follow a threshold slider move, and give way to the picture again. Every
@@ -82,9 +83,8 @@ def test_live_trame_view_draws_turns_and_follows_the_slider(lab):  # noqa: F811 
         page = open_in_lab(ctx, lab, "live.ipynb")
         picture = page.locator("img.ctkit-3d-view")
         picture.wait_for(state="visible", timeout=60_000)
-        # the toggle's callback on the subshell thread: the trame view is started on the main thread
-        assert page.evaluate(KERNEL_EXEC, SUBSHELL_ROUTING).strip() == "ok"
 
+        # 1. the kernel's own routing (the main shell: as with comms over subshells off, Binder's setting)
         t0 = time.perf_counter()
         page.locator(".ctkit-scene-mode button", has_text="live").click()
         start = _wait_drawn(page)
@@ -108,6 +108,15 @@ def test_live_trame_view_draws_turns_and_follows_the_slider(lab):  # noqa: F811 
         turned = json.loads(page.evaluate(KERNEL_EXEC, REPORT))
         assert turned["camera"][0] != report["camera"][0], "the kernel's camera did not move"
 
+        # 2. back to the picture, then live again with the callbacks on the subshell thread
+        page.locator(".ctkit-scene-mode button", has_text="picture").click()
+        picture.wait_for(state="visible", timeout=20_000)
+        page.locator(FRAME).wait_for(state="hidden", timeout=20_000)
+        assert page.evaluate(KERNEL_EXEC, SUBSHELL_ROUTING).strip() == "ok"
+        page.locator(".ctkit-scene-mode button", has_text="live").click()
+        _wait_drawn(page)
+        assert not picture.is_visible()
+
         # a threshold slider move re-renders in the kernel and reaches the live view
         before = _pixels(page.locator(FRAME))
         readout = page.locator(".ctkit-threshold-range .widget-readout")
@@ -125,7 +134,7 @@ def test_live_trame_view_draws_turns_and_follows_the_slider(lab):  # noqa: F811 
         page.locator(FRAME).wait_for(state="hidden", timeout=20_000)
         final = json.loads(page.evaluate(KERNEL_EXEC, REPORT))
         assert final["mode"] == "picture" and not final["note"], final
-        print(f"\nlive view: toggle -> first frame {first_s:.2f} s (kernel {report['live_s']:.2f} s); drag -> turned "
+        print(f"\nlive view: toggle -> first frame {first_s:.2f} s (kernel: trame server up and the view made {report['live_s']:.2f} s after the toggle); drag -> turned "
               f"view {drag_s * 1000:.0f} ms; slider -> new live frame {slider_s * 1000:.0f} ms "
               f"(t1 {time.perf_counter() - t1:.1f} s ago); requests outside 127.0.0.1: {len(outside)}")
         assert outside == [], f"requests left the machine: {outside[:5]}"
