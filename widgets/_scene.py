@@ -94,15 +94,16 @@ in the kernel to an iframe, and mouse drags in the iframe turn the kernel's
 camera. Every render of the scene (a slider move) is pushed to it. The
 browser must reach the trame server: through jupyter-server-proxy
 (installed with the ``widgets`` extra; the iframe loads
-``<prefix><port>/index.html`` with pyvista's ``server_proxy_prefix``,
-``/proxy/`` by default, ``$JUPYTERHUB_SERVICE_PREFIX/proxy/`` on
-JupyterHub/Binder, or ``$PYVISTA_TRAME_SERVER_PROXY_PREFIX``), or, without it,
-directly on ``http://localhost:PORT`` (a browser on the kernel's machine).
+``<prefix><port>/index.html``, with ``/proxy/`` in JupyterLab,
+``$JUPYTERHUB_SERVICE_PREFIX/proxy/`` on JupyterHub/Binder, or
+``$PYVISTA_TRAME_SERVER_PROXY_PREFIX``), or directly on
+``http://localhost:PORT`` (a browser on the kernel's machine: a standalone
+Voila, whose server has no proxy route); see :func:`live_route`.
 Measured here in JupyterLab 4.7 + headless Chromium: first frame 3-5 s
 after the toggle (the trame server starts once per kernel), a drag turns
-the view, a new render reaches it in 0.25-0.5 s. Exported notebooks and
-Voila apps without the proxy keep ``picture`` / ``rotate``, which need no
-server route. When trame-pyvista or anywidget is missing, the toggle says
+the view, a new render reaches it in 0.1-0.5 s. Exported notebooks, and a
+Voila app served to another machine, keep ``picture`` / ``rotate``, which
+need no server route. When trame-pyvista or anywidget is missing, the toggle says
 what to install and stays on ``picture``.
 """
 
@@ -319,22 +320,37 @@ def live_server():
     return server, server.ready
 
 
+def live_route(environ=None) -> str | None:
+    """The URL prefix the live view's iframe reaches the trame server through, or None for ``localhost``.
+
+    ``$PYVISTA_TRAME_SERVER_PROXY_PREFIX`` when set; on JupyterHub/Binder
+    (``$JUPYTERHUB_SERVICE_PREFIX``) jupyter-server-proxy under the user's
+    prefix; in a Voila kernel (``$VOILA_BASE_URL``: Voila's own server has no
+    ``/proxy/`` route) ``localhost``; else ``/proxy/`` when jupyter-server-proxy
+    is installed, ``localhost`` without it.
+    """
+    env = os.environ if environ is None else environ
+    if env.get("PYVISTA_TRAME_SERVER_PROXY_PREFIX"):
+        return env["PYVISTA_TRAME_SERVER_PROXY_PREFIX"]
+    hub = env.get("JUPYTERHUB_SERVICE_PREFIX")
+    if hub:
+        return hub.rstrip("/") + "/proxy/"
+    if "VOILA_BASE_URL" in env:
+        return None
+    return "/proxy/" if importlib.util.find_spec("jupyter_server_proxy") is not None else None
+
+
 def live_widget(plotter):
     """The live trame view of ``plotter`` (trame-pyvista's ``server`` mode) as an ipywidget; the server runs.
 
-    Main thread only. The iframe goes through jupyter-server-proxy when it is
-    installed or ``PYVISTA_TRAME_SERVER_PROXY_PREFIX`` is set (pyvista's
-    ``server_proxy_prefix``), else straight to ``localhost``.
+    Main thread only. The iframe's address follows :func:`live_route`.
     """
-    import pyvista as pv
-
-    theme = pv.global_theme.trame
-    proxy = bool(theme.server_proxy_enabled) or importlib.util.find_spec("jupyter_server_proxy") is not None
+    prefix = live_route()
     with _trame_quiet_argv():
         from trame_pyvista.jupyter import show_trame
 
-        return show_trame(plotter, mode="server", add_menu=False, server_proxy_enabled=proxy,
-                          server_proxy_prefix=theme.server_proxy_prefix if proxy else None)
+        return show_trame(plotter, mode="server", add_menu=False, server_proxy_enabled=prefix is not None,
+                          server_proxy_prefix=prefix)
 
 
 # The exported document loads nothing from the network: vtk.js only needs inline scripts

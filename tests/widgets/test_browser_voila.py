@@ -214,3 +214,24 @@ def test_pipeline_app_reruns_only_the_changed_stage_in_voila(voila, page):
     _type_into(page, page.locator(".ctkit-app-surface-pass-band input"), "5")
     err = _wait_text(page, ".ctkit-app-error", r"surface\.pass_band")
     assert "must be <= 2" in err
+
+
+def test_live_view_in_voila_reaches_the_kernel_on_localhost(voila, page):
+    """Voila's server has no /proxy/ route: the live trame view's iframe goes to the kernel's port directly."""
+    from tests.widgets.test_browser_live import FRAME, _wait_changed, _wait_drawn
+
+    page.goto(f"{voila['url']}/voila/render/threshold.ipynb?token={voila['token']}", timeout=120_000)
+    picture = page.locator("img.ctkit-3d-view")
+    picture.wait_for(state="visible", timeout=60_000)
+    t0 = time.perf_counter()
+    page.locator(".ctkit-scene-mode button", has_text="live").click()
+    _wait_drawn(page)
+    first_s = time.perf_counter() - t0
+    assert not picture.is_visible()
+    src = page.locator(FRAME).get_attribute("src")
+    assert src.startswith("http://localhost:"), src
+    before = _pixels(page.locator(FRAME))
+    readout = page.locator(".ctkit-threshold-range .widget-readout")
+    _type_into(page, readout, "1300-3071")
+    slider_s = _wait_changed(page, before)
+    print(f"\nVoila live view: toggle -> first frame {first_s:.2f} s; slider -> new live frame {slider_s * 1000:.0f} ms")

@@ -264,3 +264,12 @@ def test_exports_wait_for_the_scene_to_rest_and_run_on_the_main_thread():
         assert s._export_runner.stats["dispatched"] == 1
     finally:
         s.close()
+
+
+def test_live_route_follows_the_server_the_page_came_from():
+    from widgets._scene import live_route
+
+    assert live_route({"PYVISTA_TRAME_SERVER_PROXY_PREFIX": "/lab/proxy/"}) == "/lab/proxy/"
+    assert live_route({"JUPYTERHUB_SERVICE_PREFIX": "/user/ada/"}) == "/user/ada/proxy/"
+    assert live_route({"VOILA_BASE_URL": "/"}) is None  # a standalone Voila has no proxy route: localhost
+    assert live_route({}) == "/proxy/"  # JupyterLab with jupyter-server-proxy (a widgets dependency)
