@@ -158,3 +158,50 @@ def changed(a: np.ndarray, b: np.ndarray) -> float:
     if a.shape != b.shape:
         return 1.0
     return float((np.abs(a - b).max(axis=2) > 24).mean())
+
+
+def drawn(rgb: np.ndarray) -> bool:
+    """A rendered scene: more than 2% of the pixels differ from the white background, and not one colour."""
+    return float((rgb.min(axis=2) < 235).mean()) > 0.02 and float(rgb.std()) > 5.0
+
+
+def wait_drawn(page, selector: str, what: str, timeout: float = 30.0) -> np.ndarray:
+    """Pixels of the one visible element ``selector`` once it shows a drawn scene."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        el = page.locator(selector)
+        if el.count() == 1 and el.is_visible():
+            rgb = pixels(el)
+            if drawn(rgb):
+                return rgb
+        time.sleep(0.05)
+    raise AssertionError(f"the {what} did not draw within {timeout} s")
+
+
+def drag(page, selector: str, dx: float, dy: float, steps: int = 12, pause: float = 0.02) -> None:
+    """Drag the mouse from the middle of ``selector`` by (dx, dy) pixels."""
+    box = page.locator(selector).bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(x, y)
+    page.mouse.down()
+    for i in range(1, steps + 1):
+        page.mouse.move(x + dx * i / steps, y + dy * i / steps)
+        time.sleep(pause)
+    page.mouse.up()
+
+
+def local_only(outside: list):
+    """A Playwright route handler that lets 127.0.0.1 (and data:, blob:, file:, about:) through and
+    refuses, recording it in ``outside``, every request that would leave the machine."""
+    from urllib.parse import urlsplit
+
+    def gate(route):
+        url = route.request.url
+        parts = urlsplit(url)
+        if parts.scheme in ("data", "blob", "file", "about") or parts.hostname == "127.0.0.1":
+            route.continue_()
+        else:
+            outside.append(url)
+            route.abort()
+
+    return gate

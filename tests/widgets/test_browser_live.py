@@ -12,12 +12,11 @@ request that leaves 127.0.0.1 is recorded and refused: none may be needed.
 
 import json
 import time
-from urllib.parse import urlsplit
 
 import numpy as np
 import pytest
 
-from tests.widgets._browser import KERNEL_EXEC, chromium, open_in_lab, write_notebook
+from tests.widgets._browser import KERNEL_EXEC, chromium, drag, local_only, open_in_lab, wait_drawn, write_notebook
 from tests.widgets._browser import changed as _changed
 from tests.widgets._browser import pixels as _pixels
 from tests.widgets.test_browser import SUBSHELL_ROUTING, lab  # noqa: F401 - lab is a fixture
@@ -39,21 +38,8 @@ REPORT = ("import json; s = w._scene; print(json.dumps({'mode': s.mode, 'live_s'
 FRAME = ".ctkit-scene-live iframe"
 
 
-def _drawn(rgb: np.ndarray) -> bool:
-    """A rendered scene: more than 2% of the pixels differ from the white background, and not one colour."""
-    return float((rgb.min(axis=2) < 235).mean()) > 0.02 and float(rgb.std()) > 5.0
-
-
 def _wait_drawn(page, timeout: float = 60.0) -> np.ndarray:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        frame = page.locator(FRAME)
-        if frame.count() == 1 and frame.is_visible():
-            rgb = _pixels(frame)
-            if _drawn(rgb):
-                return rgb
-        time.sleep(0.1)
-    raise AssertionError(f"the live view did not draw within {timeout} s")
+    return wait_drawn(page, FRAME, "live view", timeout)
 
 
 def _wait_changed(page, before: np.ndarray, timeout: float = 20.0) -> float:
@@ -68,18 +54,8 @@ def _wait_changed(page, before: np.ndarray, timeout: float = 20.0) -> float:
 def test_live_trame_view_draws_turns_and_follows_the_slider(lab):  # noqa: F811 - the fixture imported above
     write_notebook(lab["root"] / "live.ipynb", CELLS)
     outside: list[str] = []
-
-    def gate(route):
-        url = route.request.url
-        parts = urlsplit(url)
-        if parts.scheme in ("data", "blob", "file", "about") or parts.hostname == "127.0.0.1":
-            route.continue_()
-        else:
-            outside.append(url)
-            route.abort()
-
     with chromium(lab["tmp"] / "chromium-profile") as ctx:
-        ctx.route("**/*", gate)
+        ctx.route("**/*", local_only(outside))
         page = open_in_lab(ctx, lab, "live.ipynb")
         picture = page.locator("img.ctkit-3d-view")
         picture.wait_for(state="visible", timeout=60_000)
@@ -95,14 +71,7 @@ def test_live_trame_view_draws_turns_and_follows_the_slider(lab):  # noqa: F811 
         assert report["src"].startswith("/proxy/"), report  # through jupyter-server-proxy
 
         # a drag turns the kernel's camera, and the view shows it
-        box = page.locator(FRAME).bounding_box()
-        x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
-        page.mouse.move(x, y)
-        page.mouse.down()
-        for i in range(1, 13):
-            page.mouse.move(x + 150 * i / 12, y + 30 * i / 12)
-            time.sleep(0.03)
-        page.mouse.up()
+        drag(page, FRAME, 150, 30, pause=0.03)
         drag_s = _wait_changed(page, start)
         time.sleep(0.5)
         turned = json.loads(page.evaluate(KERNEL_EXEC, REPORT))

@@ -11,12 +11,11 @@ Every request that leaves 127.0.0.1 is recorded and refused: none may be needed.
 
 import json
 import time
-from urllib.parse import urlsplit
 
 import numpy as np
 import pytest
 
-from tests.widgets._browser import KERNEL_EXEC, chromium, open_in_lab, write_notebook
+from tests.widgets._browser import KERNEL_EXEC, chromium, drag, local_only, open_in_lab, wait_drawn, write_notebook
 from tests.widgets._browser import changed as _changed
 from tests.widgets._browser import pixels as _pixels
 from tests.widgets.test_browser import SUBSHELL_ROUTING, lab  # noqa: F401 - lab is a fixture
@@ -45,32 +44,8 @@ REPORT = ("import json; s = w._scene; print(json.dumps({'mode': s.mode, 'exports
 FRAME = ".ctkit-scene-rotate iframe"
 
 
-def _drawn(rgb: np.ndarray) -> bool:
-    """More than 2% of the pixels differ from the white background."""
-    return float((rgb.min(axis=2) < 235).mean()) > 0.02
-
-
 def _wait_drawn(page, timeout: float = 30.0) -> np.ndarray:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        frame = page.locator(FRAME)
-        if frame.count() == 1 and frame.is_visible():
-            rgb = _pixels(frame)
-            if _drawn(rgb):
-                return rgb
-        time.sleep(0.05)
-    raise AssertionError(f"the rotatable view did not draw within {timeout} s")
-
-
-def _drag(page, dx: float, dy: float) -> None:
-    box = page.locator(FRAME).bounding_box()
-    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
-    page.mouse.move(x, y)
-    page.mouse.down()
-    for i in range(1, 13):
-        page.mouse.move(x + dx * i / 12, y + dy * i / 12)
-        time.sleep(0.02)
-    page.mouse.up()
+    return wait_drawn(page, FRAME, "rotatable view", timeout)
 
 
 def _frame_flag(page) -> str | None:
@@ -82,18 +57,8 @@ def _frame_flag(page) -> str | None:
 def test_rotate_the_3d_view_with_the_mouse_offline(lab):  # noqa: F811 - the fixture imported above
     write_notebook(lab["root"] / "rotate.ipynb", CELLS)
     outside: list[str] = []
-
-    def gate(route):
-        url = route.request.url
-        parts = urlsplit(url)
-        if parts.scheme in ("data", "blob", "file") or parts.hostname == "127.0.0.1":
-            route.continue_()
-        else:
-            outside.append(url)
-            route.abort()
-
     with chromium(lab["tmp"] / "chromium-profile") as ctx:
-        ctx.route("**/*", gate)
+        ctx.route("**/*", local_only(outside))
         page = open_in_lab(ctx, lab, "rotate.ipynb")
         picture = page.locator("img.ctkit-3d-view")
         picture.wait_for(state="visible", timeout=60_000)
@@ -114,7 +79,7 @@ def test_rotate_the_3d_view_with_the_mouse_offline(lab):  # noqa: F811 - the fix
         assert report["jobs"]["dispatched"] >= 1, report
 
         # a drag turns the view in the browser (no kernel round trip)
-        _drag(page, 140, 40)
+        drag(page, FRAME, 140, 40)
         end = time.monotonic() + 10
         turned = _pixels(page.locator(FRAME))
         while _changed(start, turned) < 0.02 and time.monotonic() < end:
