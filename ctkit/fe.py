@@ -127,17 +127,16 @@ class _CcxProgress:
         self._new: list[tuple[float, str]] = [(0.0, self.message)]
         self._lock = threading.Lock()
 
-    def feed(self, line: str) -> bool:
-        """True when ``line`` moved to a new stage."""
+    def feed(self, line: str) -> None:
+        """Move to the stage ``line`` marks, if any."""
         for key, frac, msg in _CCX_STAGES:
             if key in line and frac > self.fraction:
                 if key == "stress calculation" and self.fraction < 0.45:
-                    return False  # the first one comes before the solve
+                    return  # the first one comes before the solve
                 with self._lock:
                     self.fraction, self.message = frac, msg
                     self._new.append((frac, msg))
-                return True
-        return False
+                return
 
     def take(self) -> list[tuple[float, str]]:
         """The stages reached since the last call (each is reported, however fast ccx went through it)."""

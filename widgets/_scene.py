@@ -278,18 +278,6 @@ def _live_available() -> None:
         raise MissingDependencyError(f"{_NEEDS_TRAME_PYVISTA} (missing: {', '.join(missing)})")
 
 
-def _trame_quiet_argv():
-    """A context in which ``sys.argv`` is the program name only (trame parses it when a server starts)."""
-    argv = sys.argv
-
-    class _Argv:
-        def __enter__(self):
-            sys.argv = argv[:1]
-
-        def __exit__(self, *exc):
-            sys.argv = argv
-
-    return _Argv()
 
 
 def live_server():
@@ -398,21 +386,28 @@ _CAMERA_JS = """<script>
 _VTKJS = None  # (serializers module, write_html) once imported
 
 
+@contextlib.contextmanager
+def _trame_quiet_argv():
+    """``sys.argv`` cut to the program name meanwhile: trame parses it when its application modules are
+    imported or a server starts, and exits on options it cannot read (such as pytest's)."""
+    argv = sys.argv
+    sys.argv = argv[:1]
+    try:
+        yield
+    finally:
+        sys.argv = argv
+
+
 def _vtkjs():
     """trame-vtk's scene serializers and offline viewer writer (imported on first use)."""
     global _VTKJS
     if _VTKJS is None:
-        argv = sys.argv
         try:
-            # trame parses sys.argv when its application modules are imported (and exits on
-            # options it cannot read, such as pytest's); these modules do not, today
-            sys.argv = argv[:1]
-            from trame_vtk.modules.vtk import serializers
-            from trame_vtk.tools.vtksz2html import write_html
+            with _trame_quiet_argv():  # these modules do not parse it, today
+                from trame_vtk.modules.vtk import serializers
+                from trame_vtk.tools.vtksz2html import write_html
         except ImportError as exc:
             raise MissingDependencyError(f"{_NEEDS_TRAME_VTK} ({exc})") from None
-        finally:
-            sys.argv = argv
         _VTKJS = (serializers, write_html)
     return _VTKJS
 

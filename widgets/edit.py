@@ -27,64 +27,23 @@ from ctkit.segment import EditLog
 from ._checks import check_fraction, check_positive, check_slice, check_window
 from ._deps import require_ipympl, require_ipywidgets
 from ._pictures import mime_bundle
-from .viewer import LABEL_COLOURS, PLANES, plane_of, window_to_uint8
+from .viewer import (  # noqa: F401 - the plane geometry is also imported from here
+    LABEL_COLOURS,
+    PLANES,
+    index_to_plane,
+    plane_of,
+    plane_spacing,
+    plane_to_index,
+    plane_voxel,
+    slice_rgb,
+    window_to_uint8,
+)
 from ._quiet import QuietControls
 
 __all__ = ["EditWidget", "SliceCanvas", "slice_rgb", "plane_to_index", "index_to_plane"]
 
 MODES = ("paint", "erase")
 BRUSHES = ("disc", "ball")
-
-
-# --------------------------------------------------------------------------- plane geometry
-
-def plane_shape(size_xyz, plane: str) -> tuple[int, int]:
-    """(rows, cols) of a plane of a volume of ``size_xyz`` voxels, as :func:`widgets.viewer.plane_of` shows it."""
-    nx, ny, nz = size_xyz
-    return {"axial": (ny, nx), "coronal": (nz, nx), "sagittal": (nz, ny)}[plane]
-
-
-def plane_spacing(spacing_xyz, plane: str) -> tuple[float, float]:
-    """(row, col) pixel size in mm of a plane."""
-    sx, sy, sz = spacing_xyz
-    return {"axial": (sy, sx), "coronal": (sz, sx), "sagittal": (sz, sy)}[plane]
-
-
-def plane_to_index(size_xyz, plane: str, index: int, row, col) -> np.ndarray:
-    """Continuous (i, j, k) voxel index of the point at (row, col) of a plane shown by ``plane_of``.
-
-    Coronal and sagittal planes are shown with superior up (row 0 is the
-    last z slice), as :func:`widgets.viewer.plane_of` draws them.
-    """
-    nz = size_xyz[2]
-    row, col = float(row), float(col)
-    if plane == "axial":
-        return np.array([col, row, float(index)])
-    if plane == "coronal":
-        return np.array([col, float(index), nz - 1 - row])
-    return np.array([float(index), col, nz - 1 - row])
-
-
-def index_to_plane(size_xyz, plane: str, ijk) -> tuple[float, float, float]:
-    """(row, col, depth) of a continuous (i, j, k) index in a plane's picture; depth along the normal."""
-    i, j, k = (float(v) for v in ijk)
-    nz = size_xyz[2]
-    if plane == "axial":
-        return j, i, k
-    if plane == "coronal":
-        return nz - 1 - k, i, j
-    return nz - 1 - k, j, i
-
-
-def slice_rgb(grey: np.ndarray, labels_plane: np.ndarray | None = None, *, opacity: float = 0.45) -> np.ndarray:
-    """(rows, cols, 3) uint8 picture: a grey plane with labels blended in their colours (label 0 clear)."""
-    rgb = np.repeat(grey[..., None], 3, axis=2)
-    if labels_plane is not None and opacity > 0:
-        on = labels_plane > 0
-        if on.any():
-            colours = LABEL_COLOURS[(labels_plane[on].astype(np.int64) - 1) % len(LABEL_COLOURS)]
-            rgb[on] = (rgb[on] * (1 - opacity) + colours * opacity).astype(np.uint8)
-    return rgb
 
 
 def _close_all(widget) -> None:
@@ -942,8 +901,7 @@ class EditWidget(_SliceParams, QuietControls):
 
     def _show_cursor_hu(self, row, col) -> None:
         p = self.get_params()
-        ijk = plane_to_index(self._geom.size, p["plane"], p["index"], row, col)
-        i, j, k = (int(np.clip(np.floor(v + 0.5), 0, n - 1)) for v, n in zip(ijk, self._geom.size))
+        i, j, k = plane_voxel(self._geom.size, p["plane"], p["index"], row, col)
         self._w_cursor.value = f"voxel ({i}, {j}, {k}): {int(self._arr[k, j, i])} HU"
 
     def _repr_mimebundle_(self, **kwargs):

@@ -28,18 +28,17 @@ from ._deps import require_ipywidgets
 from ._jobs import JobWidget
 from ._pictures import mime_bundle, tiles_png
 from ._scene import Scene
-from .edit import (
-    SliceCanvas,
-    _close_all,
-    _SliceParams,
-    _widen_to,
+from .edit import SliceCanvas, _close_all, _SliceParams, _widen_to
+from .viewer import (
+    PLANES,
     index_to_plane,
+    plane_of,
     plane_shape,
     plane_spacing,
     plane_to_index,
     slice_rgb,
+    window_to_uint8,
 )
-from .viewer import PLANES, plane_of, window_to_uint8
 
 __all__ = ["SnakeWidget"]
 

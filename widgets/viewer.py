@@ -38,23 +38,68 @@ def plane_of(arr: np.ndarray, plane: str, index: int) -> np.ndarray:
     return arr[::-1, :, index]
 
 
-def render_rgb(volume_arr, plane, index, *, level, width, labels_arr=None, opacity=0.45) -> np.ndarray:
-    """(rows, cols, 3) uint8 picture of one windowed plane, labels blended in colour (one pixel per voxel)."""
-    grey = window_to_uint8(plane_of(volume_arr, plane, index), level, width)
+# --------------------------------------------------------------------------- plane geometry
+
+def plane_shape(size_xyz, plane: str) -> tuple[int, int]:
+    """(rows, cols) of a plane of a volume of ``size_xyz`` voxels, as :func:`plane_of` shows it."""
+    nx, ny, nz = size_xyz
+    return {"axial": (ny, nx), "coronal": (nz, nx), "sagittal": (nz, ny)}[plane]
+
+
+def plane_spacing(spacing_xyz, plane: str) -> tuple[float, float]:
+    """(row, col) pixel size in mm of a plane."""
+    sx, sy, sz = spacing_xyz
+    return {"axial": (sy, sx), "coronal": (sz, sx), "sagittal": (sz, sy)}[plane]
+
+
+def plane_to_index(size_xyz, plane: str, index: int, row, col) -> np.ndarray:
+    """Continuous (i, j, k) voxel index of the point at (row, col) of a plane shown by ``plane_of``.
+
+    Coronal and sagittal planes are shown with superior up (row 0 is the
+    last z slice), as :func:`plane_of` draws them.
+    """
+    nz = size_xyz[2]
+    row, col = float(row), float(col)
+    if plane == "axial":
+        return np.array([col, row, float(index)])
+    if plane == "coronal":
+        return np.array([col, float(index), nz - 1 - row])
+    return np.array([float(index), col, nz - 1 - row])
+
+
+def index_to_plane(size_xyz, plane: str, ijk) -> tuple[float, float, float]:
+    """(row, col, depth) of a continuous (i, j, k) index in a plane's picture; depth along the normal."""
+    i, j, k = (float(v) for v in ijk)
+    nz = size_xyz[2]
+    if plane == "axial":
+        return j, i, k
+    if plane == "coronal":
+        return nz - 1 - k, i, j
+    return nz - 1 - k, j, i
+
+
+def slice_rgb(grey: np.ndarray, labels_plane: np.ndarray | None = None, *, opacity: float = 0.45) -> np.ndarray:
+    """(rows, cols, 3) uint8 picture: a grey plane with labels blended in their colours (label 0 clear)."""
     rgb = np.repeat(grey[..., None], 3, axis=2)
-    if labels_arr is not None:
-        lab = plane_of(labels_arr, plane, index)
-        on = lab > 0
+    if labels_plane is not None and opacity > 0:
+        on = labels_plane > 0
         if on.any():
-            colours = LABEL_COLOURS[(lab[on].astype(np.int64) - 1) % len(LABEL_COLOURS)]
+            colours = LABEL_COLOURS[(labels_plane[on].astype(np.int64) - 1) % len(LABEL_COLOURS)]
             rgb[on] = (rgb[on] * (1 - opacity) + colours * opacity).astype(np.uint8)
     return rgb
 
 
-def pixel_mm(spacing, plane: str) -> tuple[float, float]:
-    """(row, col) size in mm of a pixel of a plane shown by :func:`plane_of`."""
-    sx, sy, sz = spacing
-    return {"axial": (sy, sx), "coronal": (sz, sx), "sagittal": (sz, sy)}[plane]
+def plane_voxel(size_xyz, plane: str, index: int, row, col) -> tuple[int, int, int]:
+    """(i, j, k) of the voxel under pixel (row, col) of a plane shown by :func:`plane_of` (clamped to the volume)."""
+    ijk = plane_to_index(size_xyz, plane, index, row, col)
+    i, j, k = (int(np.clip(np.floor(v + 0.5), 0, n - 1)) for v, n in zip(ijk, size_xyz))
+    return i, j, k
+
+
+def render_rgb(volume_arr, plane, index, *, level, width, labels_arr=None, opacity=0.45) -> np.ndarray:
+    """(rows, cols, 3) uint8 picture of one windowed plane, labels blended in colour (one pixel per voxel)."""
+    labels = None if labels_arr is None else plane_of(labels_arr, plane, index)
+    return slice_rgb(window_to_uint8(plane_of(volume_arr, plane, index), level, width), labels, opacity=opacity)
 
 
 def render_png(volume_arr, spacing, plane, index, *, level, width, labels_arr=None, opacity=0.45,
@@ -63,7 +108,7 @@ def render_png(volume_arr, spacing, plane, index, *, level, width, labels_arr=No
     from PIL import Image
 
     rgb = render_rgb(volume_arr, plane, index, level=level, width=width, labels_arr=labels_arr, opacity=opacity)
-    row_mm, col_mm = pixel_mm(spacing, plane)
+    row_mm, col_mm = plane_spacing(spacing, plane)
     h_mm, w_mm = rgb.shape[0] * row_mm, rgb.shape[1] * col_mm
     scale = max_size / max(h_mm, w_mm)
     size = (max(1, int(round(w_mm * scale))), max(1, int(round(h_mm * scale))))
@@ -246,7 +291,7 @@ class VolumeViewer:
             level, width = p["window"]
             rgb = render_rgb(self._arr, p["plane"], p["index"], level=level, width=width,
                              labels_arr=self._labels, opacity=p["opacity"])
-            self._canvas.show(rgb, pixel_mm(self._geom.spacing, p["plane"]))
+            self._canvas.show(rgb, plane_spacing(self._geom.spacing, p["plane"]))
             if self.cursor is not None:
                 self._read_out(*self._cursor_px)
         hu = plane_of(self._arr, p["plane"], p["index"])
@@ -286,11 +331,8 @@ class VolumeViewer:
 
     def _read_out(self, row: float, col: float) -> None:
         """Show (and keep in :attr:`cursor`) the voxel at pixel (row, col) of the current slice."""
-        from .edit import plane_to_index
-
         p = self.get_params()
-        ijk = plane_to_index(self._geom.size, p["plane"], p["index"], row, col)
-        i, j, k = (int(np.clip(np.floor(v + 0.5), 0, n - 1)) for v, n in zip(ijk, self._geom.size))
+        i, j, k = plane_voxel(self._geom.size, p["plane"], p["index"], row, col)
         world = index_to_world(self._geom, np.array([[i, j, k]], float))[0]
         hu = int(self._arr[k, j, i])
         label = None if self._labels is None else int(self._labels[k, j, i])
