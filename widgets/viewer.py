@@ -89,13 +89,13 @@ class VolumeViewer:
                 readout = True
             except MissingDependencyError:
                 readout = False
-        if readout:
-            from ._base.canvas import SliceCanvas
-
-            self._canvas = SliceCanvas(size_px=int(canvas_px), css_class="ctkit-viewer-canvas")
-            self._canvas.on_mouse(self._on_mouse)
         self._geom = geometry(volume)
         self._arr = sitk.GetArrayFromImage(volume)
+        if readout:
+            from ._base.slices import SliceViewer
+
+            self._canvas = SliceViewer(size_px=int(canvas_px), css_class="ctkit-viewer-canvas", readout=False)
+            self._canvas.on_mouse(self._on_mouse)
         self._labels = None
         self.volume = volume
         self._w_plane = ipw.ToggleButtons(options=PLANES, value="axial", description="plane")
@@ -116,7 +116,11 @@ class VolumeViewer:
         self._w_window.observe(self._on_window, names="value")
         controls = ipw.VBox([self._w_plane, self._w_slice, self._w_window, self._w_level, self._w_width,
                              self._w_opacity, self._w_info, self._w_readout])
-        view = self._w_image if self._canvas is None else self._canvas.widget
+        if self._canvas is not None:
+            self._canvas.bind(self._geom, volume=self._arr, plane=self._w_plane, index=self._w_slice,
+                              render=self._render, window=(lambda: self.get_params()["window"],
+                                                           lambda lw: self.set_params(window=lw)))
+        view = self._w_image if self._canvas is None else self._canvas.panel
         self.widget = ipw.HBox([view, controls])
         self.set_labels(labels)
         self.set_params(plane=plane, window=window, index=index)
@@ -195,16 +199,19 @@ class VolumeViewer:
         return render_png(self._arr, self._geom.spacing, p["plane"], p["index"], level=level, width=width,
                           labels_arr=self._labels, opacity=p["opacity"])
 
+    def _render(self, plane: str, index: int) -> np.ndarray:
+        """(rows, cols, 3) uint8 picture of any slice with the current window and labels."""
+        level, width = self.get_params()["window"]
+        return render_rgb(self._arr, plane, index, level=level, width=width, labels_arr=self._labels,
+                          opacity=float(self._w_opacity.value))
+
     def refresh(self) -> None:
         """Redraw the current view."""
         p = self.get_params()
         if self._canvas is None:
             self._w_image.value = self.png()
         else:
-            level, width = p["window"]
-            rgb = render_rgb(self._arr, p["plane"], p["index"], level=level, width=width,
-                             labels_arr=self._labels, opacity=p["opacity"])
-            self._canvas.show(rgb, plane_spacing(self._geom.spacing, p["plane"]))
+            self._canvas.show(self._render(p["plane"], p["index"]), plane_spacing(self._geom.spacing, p["plane"]))
             if self.cursor is not None:
                 self._read_out(*self._cursor_px)
         hu = plane_of(self._arr, p["plane"], p["index"])

@@ -64,23 +64,32 @@ def mime(obj) -> dict:
 
 
 def mouse(widget, css_class: str, typ: str, row: float, col: float, *, button: int = 0, buttons: int = 1,
-          step: float | None = None) -> None:
+          step: float | None = None, pane: int = 0, modifiers=()) -> None:
     """A mouse message on the slice canvas carrying ``css_class``, as ipympl's front end sends it.
 
-    ``row``, ``col``: the pixel of the picture shown (its first image); sent in figure pixels, y from the top.
-    ``typ``: ``button_press``, ``button_release``, ``motion_notify`` or ``scroll`` (with ``step``).
+    ``row``, ``col``: the pixel of the picture shown (in the figure's axes number ``pane``); sent in figure
+    pixels, y from the top. ``typ``: ``button_press``, ``button_release``, ``motion_notify`` or ``scroll``
+    (with ``step``). ``button`` as the browser numbers them (0 left, 1 middle, 2 right).
     """
     canvas = control(widget, css_class)
-    ax = canvas.figure.axes[0]
+    ax = canvas.figure.axes[pane]
     image = ax.images[0]
     left, right, bottom, top = image.get_extent()
     rows, cols = image.get_array().shape[:2]
     x, y = ax.transData.transform((col * (right - left) / cols, row * abs(bottom - top) / rows))
     h = canvas.get_renderer().height
-    msg = {"type": typ, "x": float(x), "y": float(h - y), "button": button, "buttons": buttons, "modifiers": []}
+    msg = {"type": typ, "x": float(x), "y": float(h - y), "button": button, "buttons": buttons,
+           "modifiers": list(modifiers)}
     if step is not None:
         msg["step"] = step
     front_end(canvas, msg)
+
+
+def key(widget, css_class: str, name: str) -> None:
+    """A key press on the canvas carrying ``css_class`` as ipympl's front end sends it (``"ArrowUp"``, ``"ctrl+z"``)."""
+    mods, _, k = name.rpartition("+")
+    canvas = control(widget, css_class)
+    front_end(canvas, {"type": "key_press", "key": (mods + "+" if mods else "") + "k" + k})
 
 
 def front_end(canvas, msg: dict) -> None:

@@ -18,7 +18,7 @@ import numpy as np
 from .checks import check_fraction, check_slice, check_window
 from .deps import require_ipympl
 
-__all__ = ["SliceCanvas", "SliceParams", "step_slice"]
+__all__ = ["SliceCanvas", "SliceParams", "canvas_class", "step_slice"]
 
 
 def step_slice(slider, event) -> None:
@@ -33,7 +33,7 @@ def step_slice(slider, event) -> None:
 _CANVAS_CLASS = None
 
 
-def _canvas_class():
+def canvas_class():
     """ipympl's Canvas with drawing serialised by a lock (updates may come from several threads)."""
     global _CANVAS_CLASS
     if _CANVAS_CLASS is None:
@@ -91,7 +91,7 @@ class SliceCanvas:
         self.lock = threading.RLock()
         dpi = 100
         self.figure = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi, facecolor="black")
-        canvas = _canvas_class()(self.figure)
+        canvas = canvas_class()(self.figure)
         canvas.__dict__["_ctkit_lock"] = self.lock
         self._manager = backend.FigureManager(canvas, id(self) & 0xFFFF)
         canvas.toolbar_visible = False

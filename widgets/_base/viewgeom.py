@@ -1,0 +1,208 @@
+"""The arithmetic of the slice viewer: orientation from the direction matrix, zoom, pan, window/level, crosshair.
+
+Nothing here draws; :mod:`widgets._base.slices` uses it. A plane's picture is
+the one :func:`ctkit.render.plane_of` gives (rows down, columns right; for
+coronal and sagittal planes row 0 is the last k slice), drawn in mm with
+x = col * col_mm and y = row * row_mm. The viewer only chooses which way its
+axes run, so that the picture is in radiological orientation: anterior (or
+superior) at the top, the patient's left on the right of the screen.
+
+World axes are those of SimpleITK and DICOM (LPS): +x towards the patient's
+left, +y posterior, +z superior.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["LETTERS", "axis_letter", "crosshair_slices", "crosshair_from_pixel", "full_range_window",
+           "pan_limits", "plane_axes", "screen_flips", "orientation_labels", "drag_window", "zoom_limits"]
+
+#: Letter of the world direction +x, -x, +y, -y, +z, -z (LPS).
+LETTERS = {(0, 1): "L", (0, -1): "R", (1, 1): "P", (1, -1): "A", (2, 1): "S", (2, -1): "I"}
+
+#: Along which voxel axis (0 i, 1 j, 2 k) each plane's slices are stacked.
+NORMAL = {"axial": 2, "coronal": 1, "sagittal": 0}
+
+
+def axis_letter(vector) -> str:
+    """Letter of the world direction closest to ``vector`` (its largest component and its sign).
+
+    Examples
+    --------
+    >>> axis_letter((0, -1, 0)), axis_letter((0.2, 0.1, -0.9))
+    ('A', 'I')
+    """
+    v = np.asarray(vector, float)
+    a = int(np.argmax(np.abs(v)))
+    return LETTERS[(a, 1 if v[a] >= 0 else -1)]
+
+
+def plane_axes(direction, plane: str) -> tuple[np.ndarray, np.ndarray]:
+    """World directions of a plane picture's columns (to the right) and rows (downwards), unit vectors.
+
+    ``direction`` is the image's 3x3 direction matrix (9 numbers, row major,
+    as SimpleITK gives it): its columns are the world directions of the i,
+    j and k voxel axes.
+
+    Examples
+    --------
+    >>> [v.tolist() for v in plane_axes((1, 0, 0, 0, 1, 0, 0, 0, 1), "coronal")]
+    [[1.0, 0.0, 0.0], [-0.0, -0.0, -1.0]]
+    """
+    d = np.asarray(direction, float).reshape(3, 3)
+    i, j, k = d[:, 0], d[:, 1], d[:, 2]
+    if plane == "axial":
+        return i, j
+    if plane == "coronal":
+        return i, -k
+    return j, -k
+
+
+def screen_flips(direction, plane: str) -> tuple[bool, bool]:
+    """(flip columns, flip rows) that put a plane's picture in radiological orientation.
+
+    Columns run to the patient's left (for the sagittal plane: posterior);
+    rows run down to posterior (axial) or inferior (coronal, sagittal). The
+    axis of the picture whose direction is mostly along the wanted world
+    axis is flipped when it points the other way; an image whose voxel axes
+    are permuted against the world axes keeps its picture and gets the
+    letters of what it shows (:func:`orientation_labels`).
+
+    Examples
+    --------
+    >>> screen_flips((1, 0, 0, 0, 1, 0, 0, 0, 1), "axial")
+    (False, False)
+    >>> screen_flips((-1, 0, 0, 0, -1, 0, 0, 0, 1), "axial")
+    (True, True)
+    >>> screen_flips((1, 0, 0, 0, 1, 0, 0, 0, -1), "coronal")
+    (False, True)
+    """
+    cols, rows = plane_axes(direction, plane)
+    want_col, want_row = {"axial": (0, 1), "coronal": (0, 2), "sagittal": (1, 2)}[plane]
+    want_sign_row = 1 if plane == "axial" else -1  # down the screen: posterior (+y) or inferior (-z)
+
+    def flip(v, axis, sign):
+        a = int(np.argmax(np.abs(v)))
+        return bool(a == axis and np.sign(v[a]) != sign)
+
+    return flip(cols, want_col, 1), flip(rows, want_row, want_sign_row)
+
+
+def orientation_labels(direction, plane: str, flips=None) -> dict[str, str]:
+    """Letters at the ``left``, ``right``, ``top`` and ``bottom`` edges of a plane's picture on the screen.
+
+    ``flips`` is (flip columns, flip rows) as the screen shows the picture
+    (default: :func:`screen_flips`).
+
+    Examples
+    --------
+    >>> orientation_labels((1, 0, 0, 0, 1, 0, 0, 0, 1), "axial")
+    {'left': 'R', 'right': 'L', 'top': 'A', 'bottom': 'P'}
+    >>> orientation_labels((1, 0, 0, 0, 1, 0, 0, 0, 1), "sagittal")
+    {'left': 'A', 'right': 'P', 'top': 'S', 'bottom': 'I'}
+    """
+    cols, rows = plane_axes(direction, plane)
+    fc, fr = screen_flips(direction, plane) if flips is None else flips
+    right = -cols if fc else cols
+    down = -rows if fr else rows
+    return {"left": axis_letter(-right), "right": axis_letter(right), "top": axis_letter(-down),
+            "bottom": axis_letter(down)}
+
+
+def zoom_limits(lim, centre: float, factor: float, *, full=None, min_span: float | None = None):
+    """Axis limits zoomed by ``factor`` (> 1: closer) about ``centre``, which stays where it is on the screen.
+
+    ``lim`` is (start, end) of the axis as drawn (end < start when the axis is
+    flipped). ``full`` (the limits showing the whole picture) caps zooming out
+    at them; ``min_span`` caps zooming in.
+
+    Examples
+    --------
+    >>> zoom_limits((0.0, 100.0), 25.0, 2.0)
+    (12.5, 62.5)
+    >>> zoom_limits((100.0, 0.0), 25.0, 2.0)
+    (62.5, 12.5)
+    >>> zoom_limits((10.0, 60.0), 25.0, 0.25, full=(0.0, 100.0))
+    (0.0, 100.0)
+    """
+    a, b = (float(v) for v in lim)
+    f = float(factor)
+    if min_span is not None and abs(b - a) / f < min_span:
+        f = abs(b - a) / min_span
+    a2, b2 = centre + (a - centre) / f, centre + (b - centre) / f
+    if full is not None and abs(b2 - a2) >= abs(full[1] - full[0]):
+        return float(full[0]), float(full[1])
+    return float(a2), float(b2)
+
+
+def pan_limits(lim, shift: float, *, full=None):
+    """Axis limits moved by ``shift`` (data units); with ``full`` the view's centre stays on the picture.
+
+    Examples
+    --------
+    >>> pan_limits((10.0, 30.0), 5.0)
+    (15.0, 35.0)
+    >>> pan_limits((10.0, 30.0), 500.0, full=(0.0, 100.0))
+    (90.0, 110.0)
+    """
+    a, b = float(lim[0]) + shift, float(lim[1]) + shift
+    if full is not None:
+        lo, hi = min(full), max(full)
+        c = 0.5 * (a + b)
+        c2 = min(max(c, lo), hi)
+        a, b = a + c2 - c, b + c2 - c
+    return a, b
+
+
+def drag_window(window, dx_px: float, dy_px: float, *, hu_per_px: float) -> tuple[float, float]:
+    """(level, width) HU after a right-drag of (dx, dy) pixels (y down): right widens, up raises the level.
+
+    Examples
+    --------
+    >>> drag_window((40.0, 400.0), 10, -5, hu_per_px=4.0)
+    (60.0, 440.0)
+    >>> drag_window((40.0, 10.0), -100, 0, hu_per_px=4.0)
+    (40.0, 1.0)
+    """
+    level, width = (float(v) for v in window)
+    return level - dy_px * hu_per_px, max(1.0, width + dx_px * hu_per_px)
+
+
+def full_range_window(vmin: float, vmax: float) -> tuple[float, float]:
+    """(level, width) showing every value from ``vmin`` to ``vmax``.
+
+    Examples
+    --------
+    >>> full_range_window(-1024, 3071)
+    (1023.5, 4095.0)
+    """
+    return (float(vmin) + float(vmax)) / 2.0, max(1.0, float(vmax) - float(vmin))
+
+
+def crosshair_from_pixel(size_xyz, plane: str, index: int, row: float, col: float) -> tuple[int, int, int]:
+    """The crosshair (i, j, k) after a click at pixel (row, col) of slice ``index`` of ``plane``.
+
+    The two coordinates in the plane come from the click, the third is the
+    slice's (clamped to the volume).
+
+    Examples
+    --------
+    >>> crosshair_from_pixel((10, 20, 30), "coronal", 4, 0, 3)
+    (3, 4, 29)
+    """
+    from ctkit.render import plane_voxel
+
+    return plane_voxel(size_xyz, plane, index, row, col)
+
+
+def crosshair_slices(ijk) -> dict[str, int]:
+    """Slice of each plane through the crosshair (i, j, k).
+
+    Examples
+    --------
+    >>> crosshair_slices((3, 4, 29))
+    {'axial': 29, 'coronal': 4, 'sagittal': 3}
+    """
+    i, j, k = (int(v) for v in ijk)
+    return {"axial": k, "coronal": j, "sagittal": i}
