@@ -40,9 +40,10 @@ How it works
 Large, fine volumes are processed on a working grid of about
 ``work_spacing_mm`` (block means) and the labels carried back to every bone
 voxel of the full grid, so time and memory follow the bone, not the scan:
-the Hessian and the graph are computed at the bone voxels only (see
-:mod:`ctkit.segment.bonegraph`); the graph, roughly 300 bytes per bone voxel
-of the working grid, is the largest part.
+the Hessian (slab by slab, :mod:`ctkit.segment.bonegraph`) and the shortest
+paths (with no edge list, :mod:`ctkit.segment.geodesic`) are computed at the
+bone voxels only. Peak memory is about three times the volume's ``nbytes``
+(int16 CT) on a grid at the working spacing, less on finer ones.
 """
 
 from __future__ import annotations
@@ -69,7 +70,8 @@ from ._common import (
     roi_box,
     to_label_image,
 )
-from .bonegraph import bone_graph, fill_slice_holes, set_node_cost, sheetness, sheetness_at
+from .bonegraph import fill_slice_holes, sheetness, sheetness_at
+from .geodesic import geodesic_labels
 
 __all__ = ["grow_from_seeds", "GrowReport", "fill_slice_holes", "sheetness"]
 
@@ -442,6 +444,7 @@ def grow_from_seeds(
             "in; check the roi, or lower lower_hu"
         )
     bone = fill_slice_holes(raw, hu, min_value=fill_lo)
+    del raw
     stages["bone"] = time.perf_counter() - t0
     report_progress(0.15, "bone and its interior")
 
@@ -530,37 +533,24 @@ def grow_from_seeds(
     node_cost = 1.0 + weight * np.maximum(sheet - jhu, 0.0) / _JOINT_SCALE_HU
     del sheet
     stages["joints"] = time.perf_counter() - t0
-    report_progress(0.45, "bone graph")
+    report_progress(0.5, "competition")
     t0 = time.perf_counter()
-    nodes, graph, codes = bone_graph(bone, h)  # edge weights: lengths (mm) for the reach first
-    stages["graph"] = time.perf_counter() - t0
-    report_progress(0.6, "competition")
-    t0 = time.perf_counter()
-    from scipy.sparse.csgraph import dijkstra
-
+    nodes = np.flatnonzero(bone)
     src_flat = np.flatnonzero(src_label.ravel()[nodes])
-    src_lab = src_label.ravel()[nodes[src_flat]]
+    src_lab = src_label.ravel()[nodes[src_flat]].astype(np.int32)
     n_far = 0
     if auto_background:
         fg = src_flat[src_lab > 0]
-        reach_d = dijkstra(graph, directed=True, indices=fg, min_only=True, limit=reach * 1.0001)
-        far = np.flatnonzero(~np.isfinite(reach_d))
+        reach_d, _ = geodesic_labels(nodes, bone.shape, h, fg, np.ones(fg.size, np.int32), limit=reach * 1.0001)
+        far = np.flatnonzero(~(reach_d <= reach * 1.0001))
         del reach_d
         far = far[src_label.ravel()[nodes[far]] == 0]
         n_far = int(far.size)
         src_flat = np.concatenate([src_flat, far])
         src_lab = np.concatenate([src_lab, np.full(far.size, -1, np.int32)])
-    set_node_cost(graph, codes, node_cost, h)
-    del codes, node_cost
-    _dist, _pred, sources = dijkstra(graph, directed=True, indices=src_flat, min_only=True, return_predecessors=True)
-    del graph, _dist, _pred
-    node_label = np.zeros(nodes.size, np.int32)
-    lab_of_src = np.zeros(nodes.size, np.int32)
-    lab_of_src[src_flat] = src_lab
-    reached = sources >= 0
-    node_label[reached] = lab_of_src[sources[reached]]
+    _dist, node_label = geodesic_labels(nodes, bone.shape, h, src_flat, src_lab, node_cost=node_cost)
+    del _dist, node_cost
     node_label[node_label < 0] = 0
-    del sources, lab_of_src, reached
     label_dtype = np.uint8 if max(labelled) <= 255 else np.uint16
     coarse = np.zeros(hu.shape, label_dtype)
     coarse.ravel()[nodes] = node_label
