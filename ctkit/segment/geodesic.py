@@ -151,4 +151,8 @@ def geodesic_labels(nodes: np.ndarray, shape, spacing_zyx, sources: np.ndarray, 
             new.append(t)
         if new:
             pending = np.concatenate([pending] + new)
+    if limit is not None:  # tentative distances beyond the limit are not final
+        beyond = dist > limit
+        dist[beyond] = np.inf
+        label[beyond] = 0
     return dist, label

@@ -196,3 +196,45 @@ def test_real_lumbar_ct_every_vertebra_separated():
         # measured 0.83-0.93 Dice, 0.7-2.0 mm, volume -6 % to +13 % (T12 takes rib heads): a regression guard
         assert d > 0.8 and sd < 2.5 and 0.9 < vol < 1.18, (name, d, sd, vol)
     assert np.mean(scores) > 0.88
+
+
+def test_geodesic_labels_is_dijkstra_on_the_26_neighbour_graph():
+    from itertools import product
+
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    from ctkit.segment.geodesic import geodesic_labels
+
+    rng = np.random.default_rng(3)
+    mask = rng.random((9, 10, 11)) < 0.6
+    h = np.array([2.0, 1.0, 1.5])
+    nodes = np.flatnonzero(mask)
+    cost = 1.0 + 5.0 * rng.random(nodes.size)
+    index = -np.ones(mask.size, int)
+    index[nodes] = np.arange(nodes.size)
+    index = index.reshape(mask.shape)
+    rows, cols, w = [], [], []
+    for d in product((-1, 0, 1), repeat=3):
+        if d == (0, 0, 0):
+            continue
+        b = np.argwhere(mask) + d
+        ok = np.all((b >= 0) & (b < mask.shape), axis=1)
+        i = np.flatnonzero(ok)
+        j = index[tuple(b[ok].T)]
+        i, j = i[j >= 0], j[j >= 0]
+        rows.append(i), cols.append(j), w.append(np.linalg.norm(np.array(d) * h) * 0.5 * (cost[i] + cost[j]))
+    graph = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))),
+                       shape=(nodes.size, nodes.size)).tocsr()
+    src = np.array([0, nodes.size // 2, nodes.size - 1])
+    ref, _, owner = dijkstra(graph, indices=src, min_only=True, return_predecessors=True)
+    dist, lab = geodesic_labels(nodes, mask.shape, h, src, np.array([1, 2, 3]), node_cost=cost)
+    finite = np.isfinite(ref)
+    assert np.array_equal(np.isfinite(dist), finite)
+    assert np.allclose(dist[finite], ref[finite], rtol=1e-6)
+    # the label is that of a source at the shortest distance (ties may go either way)
+    by_src = dijkstra(graph, indices=src)
+    best = by_src[lab[finite] - 1, np.flatnonzero(finite)]
+    assert np.allclose(best, ref[finite], rtol=1e-6)
+    near, _ = geodesic_labels(nodes, mask.shape, h, src, np.array([1, 2, 3]), node_cost=cost, limit=5.0)
+    assert np.allclose(near[ref <= 5.0], ref[ref <= 5.0]) and not np.isfinite(near[ref > 12.0]).any()
