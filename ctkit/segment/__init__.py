@@ -16,6 +16,8 @@ by cell:
 * manual edits (:func:`paint`, :func:`erase`, :func:`fill_polygon`,
   :func:`interpolate_slices`, :func:`relabel`, :func:`merge`) and the
   replayable :class:`EditLog`;
+* Segment-editor tools (:func:`paint_in_range`, :func:`islands`,
+  :func:`scissors`), recorded in the log like the edits;
 * several structures: :class:`LabelMap`, :func:`label_stats`,
   :func:`split_label`;
 * evaluation: :func:`dice`, :func:`surface_distance`,
@@ -32,6 +34,7 @@ from .labels import DEFAULT_COLORS, LabelMap, LabelStats, label_stats, label_vol
 from .recipe import RECIPE_PRESETS, BoneRecipe, segment_bone
 from .snake import CONVERGENCE_WINDOW, FAST_SPEED, SnakeReport, region_competition
 from .threshold import TISSUE_PRESETS, edge_speed, hu_histogram, intensity_region, suggest_threshold, threshold_hu, threshold_speed
+from .tools import ISLAND_MODES, SCISSORS_MODES, islands, paint_in_range, scissors
 
 __all__ = [
     "Sphere",
@@ -64,6 +67,11 @@ __all__ = [
     "merge",
     "EditLog",
     "MANUAL_EDITS",
+    "paint_in_range",
+    "islands",
+    "scissors",
+    "ISLAND_MODES",
+    "SCISSORS_MODES",
     "LabelMap",
     "LabelStats",
     "label_stats",

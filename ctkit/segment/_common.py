@@ -152,6 +152,23 @@ def check_label_value(value, name: str = "label", *, allow_zero: bool = False) -
     return v
 
 
+def check_point(point_mm, g: Geometry, name: str = "center_mm") -> np.ndarray:
+    """Three finite world (x, y, z) mm values inside the volume, or a ParameterError naming ``name``."""
+    try:
+        c = np.asarray(point_mm, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be three finite (x, y, z) values in mm, got {point_mm!r}") from None
+    if c.shape != (3,) or not np.all(np.isfinite(c)):
+        raise ParameterError(f"{name} must be three finite (x, y, z) values in mm, got {point_mm!r}")
+    idx = world_to_index(g, c[None])[0]
+    if np.any(idx < -0.5) or np.any(idx > np.asarray(g.size) - 0.5):
+        raise ParameterError(
+            f"{name} {tuple(c)} mm lies outside the volume (continuous index {tuple(np.round(idx, 1))}, "
+            f"size {g.size}); give a point inside the image"
+        )
+    return c
+
+
 def check_radius(radius_mm, g: Geometry, name: str = "radius_mm", *, allow_zero: bool = False) -> float:
     """A radius in mm that is positive and no larger than the volume's extent."""
     r = (validate.non_negative if allow_zero else validate.positive)(radius_mm, name, unit="mm")

@@ -15,6 +15,7 @@ again on the original volume and reproduces the result bit for bit.
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import os
 from pathlib import Path
@@ -34,6 +35,7 @@ from ._common import (
     check_image,
     check_label_value,
     check_labels,
+    check_point,
     check_radius,
     connectivity_structure,
     label_array,
@@ -63,20 +65,7 @@ def _plane(plane):
     return plane
 
 
-def _center(center_mm, g, name="center_mm"):
-    try:
-        c = np.asarray(center_mm, dtype=float).ravel()
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be three finite (x, y, z) values in mm, got {center_mm!r}") from None
-    if c.shape != (3,) or not np.all(np.isfinite(c)):
-        raise ParameterError(f"{name} must be three finite (x, y, z) values in mm, got {center_mm!r}")
-    idx = world_to_index(g, c[None])[0]
-    if np.any(idx < -0.5) or np.any(idx > np.asarray(g.size) - 0.5):
-        raise ParameterError(
-            f"{name} {tuple(c)} mm lies outside the volume (continuous index {tuple(np.round(idx, 1))}, "
-            f"size {g.size}); give a point inside the image"
-        )
-    return c
+_center = check_point  # the brush centre (and relabel's at_mm): a world point inside the volume
 
 
 def _locked(locked) -> list[int]:
@@ -438,11 +427,12 @@ def merge(labels: sitk.Image, sources: Sequence[int], *, into: int | None = None
 # --------------------------------------------------------------------------- edit log
 
 #: Operations that count as manual edits in an :class:`EditLog`.
-MANUAL_EDITS = ("paint", "erase", "fill_polygon", "interpolate_slices", "relabel", "merge")
+MANUAL_EDITS = ("paint", "erase", "fill_polygon", "interpolate_slices", "relabel", "merge",
+                "paint_in_range", "islands", "scissors")
 
 
 def _registry():
-    from . import cleanup, labels as labels_mod, snake, threshold
+    from . import cleanup, labels as labels_mod, snake, threshold, tools
 
     # name -> (function, input slot, output slot)
     return {
@@ -462,11 +452,15 @@ def _registry():
         "interpolate_slices": (interpolate_slices, "labels", "labels"),
         "relabel": (relabel, "labels", "labels"),
         "merge": (merge, "labels", "labels"),
+        "paint_in_range": (tools.paint_in_range, "labels", "labels"),
+        "islands": (tools.islands, "labels", "labels"),
+        "scissors": (tools.scissors, "labels", "labels"),
     }
 
 
 _NOT_REPLAYABLE = {"iter_callback", "max_time", "return_report"}
 _IMAGE_PARAMS = {"initial", "speed"}  # image-valued parameters: recorded as a reference to a slot
+_LOG_VOLUME = "volume"  # a keyword an operation reads the CT from (paint_in_range): the log passes its own
 
 
 def _encode(v):
@@ -632,6 +626,8 @@ class EditLog(UndoHistory):
         reg = _registry()
         if op not in reg:
             raise ParameterError(f"unknown operation {op!r}; the log knows {sorted(reg)}")
+        if _LOG_VOLUME in params:
+            raise ParameterError(f"{op}: the log passes its own CT as {_LOG_VOLUME}; leave it out")
         bad = sorted(_NOT_REPLAYABLE & set(params))
         if bad:
             raise ParameterError(
@@ -659,6 +655,8 @@ class EditLog(UndoHistory):
             else:
                 raise InputError(f"step {op!r} needs a {src} image; run intensity_region first")
         kw = self._resolve(op, params)
+        if src != "volume" and _LOG_VOLUME in inspect.signature(fn).parameters:
+            kw[_LOG_VOLUME] = self._volume
         result = fn(data, **kw)
         setattr(self, dst, result)
         return result

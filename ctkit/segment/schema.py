@@ -31,6 +31,7 @@ TOP_LEVEL_FIELDS = {
 }
 _SLOT_PARAMS = {"initial": "labels", "speed": "speed"}
 _NOT_REPLAYABLE = {"iter_callback", "max_time", "return_report"}
+_LOG_PARAMS = {"volume"}  # passed by the log itself (its CT), never recorded
 
 
 def _is_int(v) -> bool:
@@ -194,8 +195,10 @@ def _check_step(i: int, step, registry: Mapping[str, tuple], source: str) -> Non
         raise InputError(f"{where}: field 'params' must be an object of parameter values, got {_describe(params)}")
     fn = registry[op][0]
     sig = inspect.signature(fn)
-    accepted = list(sig.parameters)[1:]  # the first is the image the log passes
+    accepted = [a for a in list(sig.parameters)[1:] if a not in _LOG_PARAMS]  # the first: the image the log passes
     for name in params:
+        if name in _LOG_PARAMS and name in sig.parameters:
+            raise InputError(f"{where}: field {name!r} is the log's own CT, not a recorded parameter; remove it")
         if name in _NOT_REPLAYABLE:
             raise InputError(f"{where}: field {name!r} cannot be replayed (wall-clock limits and callbacks); "
                              "remove it from the step")
