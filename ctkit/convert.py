@@ -229,14 +229,15 @@ def index_to_world(geom: Geometry | sitk.Image, index) -> np.ndarray:
     """World mm positions (N, 3) of (i, j, k) = (x, y, z) indices (N, 3); fractional allowed."""
     g = geom if isinstance(geom, Geometry) else geometry(geom)
     idx = np.asarray(index, dtype=float)
-    return idx @ (g.matrix * np.asarray(g.spacing)[None, :]).T + np.asarray(g.origin)
+    # einsum, not @: numpy's BLAS path for (N, 3) x (3, 3) is several times slower on large N
+    return np.einsum("...j,ij->...i", idx, g.matrix * np.asarray(g.spacing)[None, :]) + np.asarray(g.origin)
 
 
 def world_to_index(geom: Geometry | sitk.Image, points) -> np.ndarray:
     """Continuous (i, j, k) indices (N, 3) of world points (N, 3) in mm."""
     g = geom if isinstance(geom, Geometry) else geometry(geom)
     pts = np.asarray(points, dtype=float)
-    return ((pts - np.asarray(g.origin)) @ g.matrix) / np.asarray(g.spacing)
+    return np.einsum("...i,ij->...j", pts - np.asarray(g.origin), g.matrix) / np.asarray(g.spacing)
 
 
 def image_to_local_grid(image: sitk.Image, *, name: str = "values") -> pv.ImageData:

@@ -416,9 +416,16 @@ def _sample_hu(volume: sitk.Image, world: np.ndarray) -> np.ndarray:
             f"(voxel centres span {np.round(lo, 2).tolist()} .. {np.round(hi, 2).tolist()} mm); "
             "map materials with the CT the mesh was made from, or crop the mesh"
         )
-    arr = image_to_array(volume).astype(np.float32)
-    coords = np.clip(idx, 0, size - 1)[:, ::-1].T  # (z, y, x) rows for map_coordinates
-    vals = ndimage.map_coordinates(arr, coords, order=1, mode="nearest", prefilter=False)
+    idx = np.clip(idx, 0, size - 1)
+    # Only the box the points reach (with the upper interpolation neighbour) is converted to float:
+    # a vertebra's mesh touches a few percent of a 512x512 scan.
+    lo = np.floor(idx.min(axis=0)).astype(np.intp) if len(idx) else np.zeros(3, np.intp)
+    hi = np.minimum(np.floor(idx.max(axis=0)).astype(np.intp) + 2, np.asarray(g.size)) if len(idx) else lo + 1
+    view = image_to_array(volume, copy=False)
+    box = view[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]].astype(np.float32)
+    coords = (idx - lo)[:, ::-1].T  # (z, y, x) rows for map_coordinates, in the box
+    vals = ndimage.map_coordinates(box, coords, order=1, mode="nearest", prefilter=False)
+    del view
     return vals.reshape(shape)
 
 

@@ -75,6 +75,23 @@ def test_linear_ramp_matches_the_analytic_integral_of_the_law():
     assert np.all(hu_mean.cell_data["E"] <= out.cell_data["E"] + 1e-9)
 
 
+def test_sampling_reads_only_the_mesh_box_with_the_same_values_as_the_whole_volume():
+    """HU come from the box the mesh reaches; at the volume's last voxels too, they equal full-volume interpolation."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(3)
+    arr = rng.normal(300.0, 200.0, (20, 22, 24)).astype(np.float32)
+    ct = array_to_image(arr, spacing=(0.5, 0.5, 0.5))
+    for origin in ((0.0, 0.0, 0.0), (4.0, 5.0, 3.0), (11.5 - 3.0, 10.5 - 3.0, 9.5 - 3.0)):  # last: ends on the far corner
+        mesh = cube_mesh(origin=origin, n=3, h=1.5)
+        out = map_material(mesh, ct, calibration=Calibration.nominal(), law="morgan2003_vertebra", n_samples=8)
+        pts = np.asarray(mesh.points, float)[mesh.cells_dict[pv.CellType.TETRA]]
+        world = np.einsum("sk,mkd->msd", tet_sample_points(8), pts).reshape(-1, 3)
+        idx = np.clip(world / 0.5, 0, np.array([23, 21, 19]))[:, ::-1].T
+        full = ndimage.map_coordinates(arr, idx, order=1, mode="nearest", prefilter=False).reshape(-1, 8).mean(axis=1)
+        np.testing.assert_allclose(out.cell_data["HU"], full, rtol=1e-6, atol=1e-3)
+
+
 def test_density_conversions_and_calibration_definitions():
     assert float(convert_density(1.0, "ash", "apparent")) == pytest.approx(1 / 0.6)
     r = np.array([0.1, 0.5, 1.2])
