@@ -54,6 +54,16 @@ def _real(value, name: str, what: str, unit: str, remedy: str, error: type[CTKit
         raise error(f"{name} must be {what}{_of(unit)}{_tail(value, remedy)}") from None
 
 
+def _signed(value, name: str, sign: str, *, value_ok, unit: str, remedy: str, error: type[CTKitError]) -> float:
+    """A finite real number passing ``value_ok``; the messages say ``sign`` ("positive", "non-negative")."""
+    v = _real(value, name, f"a {sign} number", unit, remedy, error)
+    if not math.isfinite(v):
+        raise error(f"{name} must be a {sign}, finite number{_of(unit)}{_tail(value, remedy)}")
+    if not value_ok(v):
+        raise error(f"{name} must be a {sign} number{_of(unit)}{_tail(value, remedy)}")
+    return v
+
+
 def finite(value, name: str, *, unit: str = "", remedy: str = "", error: type[CTKitError] = ParameterError) -> float:
     """A finite real number.
 
@@ -118,12 +128,7 @@ def positive(value, name: str, *, unit: str = "", remedy: str = "",
     ...
     ctkit.errors.ParameterError: sigma_mm must be a positive number of mm, got -1; give the Gaussian's width
     """
-    v = _real(value, name, "a positive number", unit, remedy, error)
-    if not math.isfinite(v):
-        raise error(f"{name} must be a positive, finite number{_of(unit)}{_tail(value, remedy)}")
-    if v <= 0:
-        raise error(f"{name} must be a positive number{_of(unit)}{_tail(value, remedy)}")
-    return v
+    return _signed(value, name, "positive", value_ok=lambda v: v > 0, unit=unit, remedy=remedy, error=error)
 
 
 def non_negative(value, name: str, *, unit: str = "", remedy: str = "",
@@ -145,12 +150,7 @@ def non_negative(value, name: str, *, unit: str = "", remedy: str = "",
     ...
     ctkit.errors.ParameterError: close_mm must be a non-negative number of mm, got -0.5
     """
-    v = _real(value, name, "a non-negative number", unit, remedy, error)
-    if not math.isfinite(v):
-        raise error(f"{name} must be a non-negative, finite number{_of(unit)}{_tail(value, remedy)}")
-    if v < 0:
-        raise error(f"{name} must be a non-negative number{_of(unit)}{_tail(value, remedy)}")
-    return v
+    return _signed(value, name, "non-negative", value_ok=lambda v: v >= 0, unit=unit, remedy=remedy, error=error)
 
 
 def number(value, name: str, *, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
