@@ -28,13 +28,23 @@ How it works
    joint_hu, 0) / 50``, so crossing a joint costs as much as tens of mm of
    bone, and a voxel goes to the label whose path to it is cheapest. The cut
    between two touching bones therefore falls in the joint between them.
-4. **Background.** Bone that belongs to no seeded label must go somewhere:
+4. **Facets.** At 2-3 mm voxels the facet joints between two vertebrae do
+   not show (the articular processes' cortices blur into one bright contact),
+   and the vertebra below takes the inferior articular processes of the one
+   above by the shorter path through that contact. With ``facet_cut`` a plane
+   is fitted to the middle of each disc between two consecutive seeded bones
+   of the chain and continued through the posterior elements and sideways
+   (:mod:`ctkit.segment.intervertebral`: the facet joints lie behind their
+   disc, at about its level); the bone of the two labels on that plane beyond
+   the disc costs as much as a clear joint space, and the competition runs
+   once more.
+5. **Background.** Bone that belongs to no seeded label must go somewhere:
    ``label=0`` spheres seed it explicitly; with ``auto_background`` the bone
    one step beyond each end of a chain of seeds (the next vertebra of a
    spine, extrapolated along the chain and snapped to the thickest bone
    there) and the bone more than ``reach_mm`` along the bone from every seed
    are background seeds too, so an unseeded neighbour is not swallowed.
-5. **Solid labels.** Each label's holes are filled as in 1; a label keeps its
+6. **Solid labels.** Each label's holes are filled as in 1; a label keeps its
    piece connected to its seeds.
 
 Large, fine volumes are processed on a working grid of about
@@ -72,6 +82,7 @@ from ._common import (
 )
 from .bonegraph import fill_slice_holes, sheetness, sheetness_at
 from .geodesic import geodesic_labels
+from .intervertebral import disc_planes, plane_barrier
 
 __all__ = ["grow_from_seeds", "GrowReport", "fill_slice_holes", "sheetness"]
 
@@ -99,6 +110,8 @@ class GrowReport:
         The (x, y, z) index box of the volume the growth ran in (exclusive end).
     seconds : float
         Wall time.
+    disc_planes : int
+        Discs whose plane was continued through the facets (``facet_cut``).
     stages : dict of str to float
         Seconds per stage.
     warnings : tuple of str
@@ -113,6 +126,7 @@ class GrowReport:
     seconds: float
     stages: dict = field(default_factory=dict)
     warnings: tuple = ()
+    disc_planes: int = 0
 
     def summary(self) -> str:
         """A few lines for a notebook or a log."""
@@ -282,6 +296,7 @@ def grow_from_seeds(
     reach_mm: float = 100.0,
     auto_background: bool = True,
     work_spacing_mm: float = 2.0,
+    facet_cut: bool = True,
     progress: Callable[[float, str], object] | None = None,
     return_report: bool = False,
 ):
@@ -328,6 +343,10 @@ def grow_from_seeds(
         are carried back to every full-resolution voxel. A joint space much thinner than this
         loses contrast: lower it for fine scans of tight joints (time and
         memory grow as its inverse cube).
+    facet_cut : bool
+        Continue the plane of each disc between consecutive seeded bones
+        through their posterior elements as a joint (see the notes): the
+        facet joints, which 2-3 mm voxels do not resolve, are cut there.
     progress : callable, optional
         ``progress(fraction, message)``; returning ``False`` stops with
         :class:`ctkit.errors.Cancelled`.
@@ -549,12 +568,23 @@ def grow_from_seeds(
         src_flat = np.concatenate([src_flat, far])
         src_lab = np.concatenate([src_lab, np.full(far.size, -1, np.int32)])
     _dist, node_label = geodesic_labels(nodes, bone.shape, h, src_flat, src_lab, node_cost=node_cost)
-    del _dist, node_cost
+    del _dist
     node_label[node_label < 0] = 0
     label_dtype = np.uint8 if max(labelled) <= 255 else np.uint16
     coarse = np.zeros(hu.shape, label_dtype)
     coarse.ravel()[nodes] = node_label
-    del node_label
+    planes = []
+    if facet_cut and weight > 0 and len(seed_centres) >= 2:
+        centres_mm = {k: np.mean(v, axis=0) * h for k, v in seed_centres.items()}
+        planes = disc_planes(nodes, bone.shape, h, node_label, centres_mm)
+        # the plane is a joint: as costly as a clear joint space (sheetness 200 HU above joint_hu)
+        barrier = 1.0 + weight * 200.0 / _JOINT_SCALE_HU
+        if planes and plane_barrier(nodes, bone.shape, h, node_label, node_cost, planes, barrier_cost=barrier):
+            _dist, node_label = geodesic_labels(nodes, bone.shape, h, src_flat, src_lab, node_cost=node_cost)
+            del _dist
+            node_label[node_label < 0] = 0
+            coarse.ravel()[nodes] = node_label
+    del node_label, node_cost
     stages["competition"] = time.perf_counter() - t0
     report_progress(0.75, "solid labels")
 
@@ -637,6 +667,7 @@ def grow_from_seeds(
         seconds=time.perf_counter() - t_start,
         stages=stages,
         warnings=tuple(warnings_out),
+        disc_planes=len(planes),
     )
     return img, rep
 

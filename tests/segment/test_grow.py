@@ -238,3 +238,31 @@ def test_geodesic_labels_is_dijkstra_on_the_26_neighbour_graph():
     assert np.allclose(best, ref[finite], rtol=1e-6)
     near, _ = geodesic_labels(nodes, mask.shape, h, src, np.array([1, 2, 3]), node_cost=cost, limit=5.0)
     assert np.allclose(near[ref <= 5.0], ref[ref <= 5.0]) and not np.isfinite(near[ref > 12.0]).any()
+
+
+def _facet_phantom():
+    """Two 'vertebrae' along z with a disc (50 HU) between the bodies and touching articular processes behind.
+
+    The lower vertebra's superior processes rise to the disc's middle plane (z = 14), the upper one's inferior
+    processes come down to it: bone against bone, no gap to see.
+    """
+    a = np.full((30, 26, 20), -100, np.int16)  # z, y (0 posterior), x
+    a[2:12, 10:22, 4:16] = 400
+    a[16:26, 10:22, 4:16] = 400
+    a[12:16, 10:22, 4:16] = 50
+    a[9:12, 4:10, 6:14] = 400  # pedicles of the lower vertebra, at the top of its body
+    a[23:26, 4:10, 6:14] = 400  # and of the upper one
+    a[9:14, 4:7, 6:14] = 400  # superior articular processes of the lower vertebra
+    a[14:23, 4:7, 6:14] = 400  # inferior articular processes of the upper vertebra
+    return array_to_image(a)
+
+
+def test_facet_contact_is_cut_along_the_disc_plane():
+    seeds = [Sphere((10.0, 16.0, 7.0), 2.0, 1), Sphere((10.0, 16.0, 21.0), 2.0, 2)]
+    kw = dict(work_spacing_mm=1.0, auto_background=False)
+    lab = sitk.GetArrayFromImage(grow_from_seeds(_facet_phantom(), seeds, **kw))
+    assert (lab[9:14, 4:7, 6:14] == 1).all() and (lab[14:23, 4:7, 6:14] == 2).all()
+    assert (lab[2:12, 10:22, 4:16] == 1).all() and (lab[16:26, 10:22, 4:16] == 2).all()
+    # without the plane the lower vertebra takes the bottom of the upper one's processes (a shorter path)
+    lab0 = sitk.GetArrayFromImage(grow_from_seeds(_facet_phantom(), seeds, facet_cut=False, **kw))
+    assert (lab0[14:17, 4:7, 6:14] == 1).any()

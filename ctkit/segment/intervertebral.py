@@ -1,0 +1,192 @@
+"""The plane between two neighbouring vertebrae, fitted to their disc and continued through the facets.
+
+At 2-3 mm voxels the facet joints between two lumbar vertebrae hardly show:
+the joint space (about 1-2 mm of cartilage) is smaller than a voxel, and the
+two articular processes' cortices blur into one bright contact, brighter than
+the rest of the arch. A shortest-path competition then lets the vertebra
+below take the inferior articular processes of the one above through that
+contact (a shorter path than down the upper vertebra's own lamina). The
+intervertebral disc, by contrast, is a thick dark layer between two endplates
+and the competition cuts it well.
+
+Anatomically the facet joints of a motion segment lie behind its disc, at
+about the disc's level (the superior articular processes of the lower
+vertebra and the inferior ones of the upper vertebra overlap there by less
+than a centimetre). So the plane fitted to the cut the competition found in
+the disc, continued backwards and sideways beyond the disc, separates the two
+vertebrae's posterior elements to within that overlap. :func:`disc_planes`
+fits the planes; :func:`plane_barrier` makes the bone on each plane outside
+its disc as costly to cross as the disc itself, and a second competition then
+runs with those costs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["DiscPlane", "disc_planes", "plane_barrier"]
+
+
+@dataclass(frozen=True)
+class DiscPlane:
+    """The plane between labels ``lower`` and ``upper`` (work-grid mm, z, y, x).
+
+    Attributes
+    ----------
+    lower, upper : int
+        The two labels (``normal`` points from ``lower``'s seed to ``upper``'s).
+    point : ndarray (3,)
+        A point of the plane: the centroid of the disc's cut (mm).
+    normal : ndarray (3,)
+        Unit normal.
+    radius_mm : float
+        Radius of the disc's cut around ``point`` (90th percentile).
+    n_voxels : int
+        Points (bins across the disc) it was fitted to.
+    """
+
+    lower: int
+    upper: int
+    point: np.ndarray
+    normal: np.ndarray
+    radius_mm: float
+    n_voxels: int
+
+
+def _basis(u: np.ndarray) -> np.ndarray:
+    """Two unit vectors completing ``u`` to an orthonormal basis (rows)."""
+    helper = np.eye(3)[int(np.argmin(np.abs(u)))]
+    e1 = np.cross(u, helper)
+    e1 /= np.linalg.norm(e1)
+    return np.stack([e1, np.cross(u, e1)])
+
+
+def disc_planes(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray, centres_mm: dict) -> list[DiscPlane]:
+    """Planes through the discs between consecutive seeded bones of a chain (a spine).
+
+    For every pair of labels consecutive along the chain (seed centres ordered
+    along their principal axis), the bone of both within a cylinder around
+    the segment joining their seeds (radius 0.6 x its length) is binned on
+    the plane across the segment (bins of the largest voxel size): in a bin
+    where the lower bone's top and the upper bone's bottom face each other
+    across a gap (the disc, or a cut the competition made), the gap's middle is
+    a point of the plane. A plane is fitted to these points (least squares,
+    refitted without points farther than two voxels from the first fit).
+
+    Parameters
+    ----------
+    nodes : ndarray of int
+        Flat indices of the bone voxels (sorted) on a grid of ``shape``.
+    shape : (int, int, int)
+    spacing_zyx : (float, float, float)
+        Voxel size (mm).
+    node_label : ndarray of int
+        A first competition's label of every node.
+    centres_mm : dict of int to ndarray (3,)
+        Seed centre (mm, z, y, x, from the grid's first voxel) of every label.
+
+    Returns
+    -------
+    list of DiscPlane
+        Pairs with at least 12 points and a normal within 50 degrees of the
+        segment between their seeds.
+
+    Examples
+    --------
+    Two blocks with a 3-voxel gap at z = 9-11, seeds in their middles:
+
+    >>> import numpy as np
+    >>> m = np.zeros((22, 14, 14), bool); m[2:9, 2:12, 2:12] = True; m[12:19, 2:12, 2:12] = True
+    >>> nodes = np.flatnonzero(m); lab = np.where(np.unravel_index(nodes, m.shape)[0] < 10, 1, 2)
+    >>> (p,) = disc_planes(nodes, m.shape, (1.0, 1.0, 1.0), lab, {1: np.array([5.0, 7, 7]), 2: np.array([15.0, 7, 7])})
+    >>> (p.lower, p.upper), round(float(p.point[0]), 2), np.abs(np.round(p.normal, 3)).tolist()
+    ((1, 2), 10.0, [1.0, 0.0, 0.0])
+    """
+    h = np.asarray(spacing_zyx, float)
+    keys = sorted(k for k in centres_mm if k > 0)
+    if len(keys) < 2:
+        return []
+    c = np.array([centres_mm[k] for k in keys], float)
+    axis = np.linalg.svd(c - c.mean(axis=0))[2][0]
+    order = [keys[i] for i in np.argsort((c - c.mean(axis=0)) @ axis)]
+    shape = tuple(int(v) for v in shape)
+    hb = float(h.max())
+    out = []
+    for a, b in zip(order[:-1], order[1:]):
+        ca, cb = np.asarray(centres_mm[a], float), np.asarray(centres_mm[b], float)
+        length = float(np.linalg.norm(cb - ca))
+        if length == 0:
+            continue
+        u = (cb - ca) / length
+        e = _basis(u)
+        radius = 0.6 * length
+        nb = int(np.ceil(radius / hb))
+        tops = np.full((2 * nb + 1) ** 2, -np.inf)
+        bottoms = np.full((2 * nb + 1) ** 2, np.inf)
+        for lab, agg, grid in ((a, np.maximum, tops), (b, np.minimum, bottoms)):
+            sel = np.flatnonzero(node_label == lab)
+            if sel.size == 0:
+                break
+            p = np.stack(np.unravel_index(nodes[sel], shape), axis=1) * h[None, :] - ca[None, :]
+            t = p @ u
+            q = p @ e.T
+            ok = (t > -0.5 * length) & (t < 1.5 * length) & ((q ** 2).sum(axis=1) < radius ** 2)
+            ij = np.clip(np.round(q[ok] / hb).astype(int) + nb, 0, 2 * nb)
+            agg.at(grid, ij[:, 0] * (2 * nb + 1) + ij[:, 1], t[ok])
+        gap = bottoms - tops
+        good = np.isfinite(gap) & (gap > 0) & (gap < 0.6 * length)
+        if np.count_nonzero(good) < 12:
+            continue
+        idx = np.flatnonzero(good)
+        qi = np.stack([idx // (2 * nb + 1), idx % (2 * nb + 1)], axis=1).astype(float) - nb
+        mid_t = 0.5 * (tops[idx] + bottoms[idx])
+        pts = ca[None, :] + mid_t[:, None] * u[None, :] + (qi * hb) @ e
+        centroid, normal = pts.mean(axis=0), None
+        for _ in range(2):
+            normal = np.linalg.svd(pts - centroid, full_matrices=False)[2][-1]
+            res = np.abs((pts - centroid) @ normal)
+            keep = res <= 2.0 * hb
+            if np.count_nonzero(keep) < 12:
+                break
+            pts = pts[keep]
+            centroid = pts.mean(axis=0)
+        if normal @ u < 0:
+            normal = -normal
+        if pts.shape[0] < 12 or normal @ u < np.cos(np.radians(50.0)):
+            continue
+        r = np.linalg.norm((pts - centroid) - ((pts - centroid) @ normal)[:, None] * normal[None, :], axis=1)
+        out.append(DiscPlane(int(a), int(b), centroid, normal, float(np.percentile(r, 90)), int(pts.shape[0])))
+    return out
+
+
+def plane_barrier(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray, node_cost: np.ndarray,
+                  planes, *, barrier_cost: float, reach: float = 2.0) -> int:
+    """Raise ``node_cost`` on each plane beyond its disc to the disc's own cost; returns the voxels raised.
+
+    The voxels raised are those of the plane's two labels (``node_label``, a
+    first competition) within half a voxel step of the plane, farther than the
+    disc's radius plus one voxel from its centre and closer than ``reach``
+    times that radius plus 50 mm. Their cost becomes at least
+    ``barrier_cost`` and at least the median cost of the labels' voxels on
+    the plane within the disc (what crossing the disc costs).
+    """
+    h = np.asarray(spacing_zyx, float)
+    coords = np.stack(np.unravel_index(nodes, tuple(shape)), axis=1).astype(np.float64) * h[None, :]
+    raised = 0
+    for pl in planes:
+        mine = np.flatnonzero((node_label == pl.lower) | (node_label == pl.upper))
+        if mine.size == 0:
+            continue
+        d = coords[mine] - pl.point[None, :]
+        off = d @ pl.normal
+        band = np.abs(off) <= 0.5 * float(np.abs(pl.normal) @ h)
+        r = np.linalg.norm(d - off[:, None] * pl.normal[None, :], axis=1)
+        inside = band & (r <= pl.radius_mm)
+        disc_cost = float(np.median(node_cost[mine[inside]])) if inside.any() else 1.0
+        target = max(disc_cost, barrier_cost)
+        out = mine[band & (r > pl.radius_mm + float(h.max())) & (r < reach * pl.radius_mm + 50.0)]
+        node_cost[out] = np.maximum(node_cost[out], target)
+        raised += int(out.size)
+    return raised
