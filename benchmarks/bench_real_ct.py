@@ -41,6 +41,7 @@ and one in the aorta (not contrast-filled in this scan, about 40 HU), the same f
 
 from __future__ import annotations
 
+import os
 import re
 import sys
 import time
@@ -394,9 +395,9 @@ def grow_cost(kind: str, label: str):
     nbytes = sitk.GetArrayViewFromImage(vol).nbytes
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         seg.grow_from_seeds(vol, seeds)
-        dt = time.perf_counter() - t
+        dt, cpu = time.perf_counter() - t, time.process_time() - c
         tracemalloc.start()
         out = seg.grow_from_seeds(vol, seeds)
         _, traced = tracemalloc.get_traced_memory()
@@ -404,7 +405,7 @@ def grow_cost(kind: str, label: str):
         del out
     rss = rss_peak(kind)
     _row(label, "x".join(str(v) for v in vol.GetSize()), "x".join(f"{v:.3f}" for v in vol.GetSpacing()),
-         f"{dt:.2f}", f"{nbytes / 2**20:.1f}",
+         f"{dt:.2f}", f"{cpu:.2f}", f"{nbytes / 2**20:.1f}",
          "n/a" if rss is None else f"{rss / 2**20:.0f} ({rss / nbytes:.1f}x)", f"{traced / 2**20:.0f} ({traced / nbytes:.1f}x)")
     return dt
 
@@ -416,7 +417,10 @@ def scaling(ct, seeds, quick):
           "512 x 512 x 157: the CT's whole box at finer voxels; the seeds unchanged (world mm). "
           "Peak RSS: in a fresh process, VmHWM reset before the call minus VmRSS before it; tracemalloc sees numpy's "
           "buffers only; both relative to the volume's nbytes (int16)")
-    _head("volume", "size (x, y, z)", "spacing (mm)", "time (s)", "volume nbytes (MiB)", "peak RSS above start (MiB)",
+    print(f"load average before: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (the CPU time of the process is "
+          "what an idle machine would take, near enough)")
+    _head("volume", "size (x, y, z)", "spacing (mm)", "time (s)", "CPU time (s)", "volume nbytes (MiB)",
+          "peak RSS above start (MiB)",
           "tracemalloc peak (MiB)")
     grow_cost("dev", "development CT as is")
     grow_cost("crop", "120x126x164 crop (resampled to 2 mm)")

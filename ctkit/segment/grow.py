@@ -135,6 +135,8 @@ class GrowReport:
         if self.background_seeds_mm:
             lines.append("background seeds placed at " + ", ".join(
                 "(" + ", ".join(f"{c:.1f}" for c in p) + ") mm" for p in self.background_seeds_mm))
+        if self.disc_planes:
+            lines.append(f"facets cut along {self.disc_planes} disc plane{'s' if self.disc_planes > 1 else ''}")
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
