@@ -25,6 +25,7 @@ from ctkit.render import (  # noqa: F401 - the plane geometry was defined here f
 )
 
 from ._base.canvas import step_slice
+from ._base.controls import flow
 from ._base.deps import require_ipympl, require_ipywidgets
 from ._base.pictures import mime_bundle
 
@@ -121,7 +122,7 @@ class VolumeViewer:
                               render=self._render, window=(lambda: self.get_params()["window"],
                                                            lambda lw: self.set_params(window=lw)))
         view = self._w_image if self._canvas is None else self._canvas.panel
-        self.widget = ipw.HBox([view, controls])
+        self.widget = flow([view, controls], grow_min="300px")
         self.set_labels(labels)
         self.set_params(plane=plane, window=window, index=index)
 

@@ -45,6 +45,30 @@ def canvas_class():
                 with lock if lock is not None else contextlib.nullcontext():
                     super().draw()
 
+            def get_diff_image(self):
+                """The frame for the browser: the whole figure as PNG at compression level 1.
+
+                matplotlib sends the difference to the last frame instead, but
+                the browser drops a frame when the next one comes before it
+                has loaded: after a diff that leaves the picture stale. Frames
+                drawn at once in answer to a key or the mouse can come that
+                fast. PIL's default level 6 takes about half again as long and
+                saves only a few per cent of bytes, which do not matter between
+                the kernel and a local browser.
+                """
+                from PIL import Image
+
+                if not self._png_is_old:
+                    return None
+                pixels = np.asarray(self.get_renderer().buffer_rgba())
+                self.set_image_mode("full")
+                self._last_buff = pixels.view(np.uint32).squeeze(2).copy()
+                self._force_full = False
+                self._png_is_old = False
+                with io.BytesIO() as png:
+                    Image.fromarray(pixels).save(png, format="png", compress_level=1)
+                    return png.getvalue()
+
         _CANVAS_CLASS = _LockedCanvas
     return _CANVAS_CLASS
 

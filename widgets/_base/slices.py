@@ -29,8 +29,10 @@ the browser for one frame (``draw_idle``); no axes are made again.
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import threading
+import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -56,6 +58,7 @@ __all__ = ["SliceViewer", "WINDOW_PRESETS"]
 WINDOW_PRESETS = {"bone": WINDOWS["bone"], "soft tissue": WINDOWS["soft"], "lung": WINDOWS["lung"]}
 _FULL = "full range"
 _ZOOM_STEP = 1.25
+_MIN_FRAME_S = 0.03  # frames drawn at once during a drag come no closer than this
 _CLICK_PX = 4  # a right press and release closer than this is a click, not a window drag
 _MARKER_STYLE = {"color": "#ffc040", "fontsize": 11, "fontweight": "bold", "zorder": 8}
 _KEYS_UP, _KEYS_DOWN = {"up", "pageup", "arrowup"}, {"down", "pagedown", "arrowdown"}
@@ -172,6 +175,8 @@ class SliceViewer:
         self._limits: dict = {}  # plane -> (xlim, ylim) as zoomed and panned
         self._gesture = None
         self._hovering_main = False
+        self._in_event = False
+        self._drawn_at = 0.0
         self.draws = 0
         self.crosshair = None
         self.readout = None
@@ -180,12 +185,12 @@ class SliceViewer:
         self._hu_range = (-1024.0, 3071.0)
         self._panes = 1
         for name in ("button_press_event", "motion_notify_event", "button_release_event", "scroll_event"):
-            canvas.mpl_connect(name, self._on_event)
-        canvas.mpl_connect("key_press_event", self._on_key)
+            canvas.mpl_connect(name, self._browser(self._on_event))
+        canvas.mpl_connect("key_press_event", self._browser(self._on_key))
         canvas.mpl_connect("draw_event", self._on_draw)
 
         self._w_layout = ipw.ToggleButtons(options=[("1 view", 1), ("3 views", 3)], value=1,
-                                           style={"button_width": "64px"})
+                                           style={"button_width": "76px"})
         self._w_layout.add_class("ctkit-viewer-layout")
         self._w_preset = ipw.Dropdown(options=["window", *WINDOW_PRESETS, _FULL], value="window",
                                       layout=ipw.Layout(width="120px"))
@@ -312,8 +317,18 @@ class SliceViewer:
             self.redraw()
 
     def redraw(self) -> None:
-        """Ask the browser for a new frame (drawn when it asks back; nothing happens without a browser)."""
-        self.widget.draw_idle()
+        """A new frame for the browser.
+
+        While the viewer handles the browser's mouse or keys the frame is
+        drawn and sent at once (one round trip less); otherwise, and when the
+        last frame is younger than :data:`_MIN_FRAME_S` (a fast drag), the
+        browser is asked to fetch one (nothing happens without a browser).
+        """
+        if self._in_event and time.perf_counter() - self._drawn_at > _MIN_FRAME_S:
+            self.widget.draw()
+            self._drawn_at = time.perf_counter()
+        else:
+            self.widget.draw_idle()
 
     def png(self) -> bytes:
         """The figure as PNG bytes (drawn with Agg here, whether or not a browser shows it)."""
@@ -415,6 +430,19 @@ class SliceViewer:
             self.redraw()
 
     # -- internals ---------------------------------------------------------------------------------
+    def _browser(self, handler):
+        """``handler`` of the browser's events, during which :meth:`redraw` draws at once."""
+
+        @functools.wraps(handler)
+        def run(event):
+            self._in_event = True
+            try:
+                handler(event)
+            finally:
+                self._in_event = False
+
+        return run
+
     def _main_slice(self):
         if self._plane_w is None or self._slice_w is None:
             return None, None

@@ -1,0 +1,147 @@
+"""End to end in a real browser: the slice viewer's keys, zoom, pan, window and crosshair, with their latencies.
+
+Same set-up as ``test_browser.py`` (its private JupyterLab fixture, Debian's
+Chromium driven by Playwright). Each latency is measured in the page: from
+the browser event (key, wheel, mouse button or move) to the first frame in
+which the canvas's pixels differ, i.e. the round trip to the kernel, its
+redraw with Agg and ipympl's image back. The medians are printed; the test
+checks what each action did (slice, limits, window, crosshair), not times.
+"""
+
+import json
+import statistics
+import time
+
+import pytest
+
+from tests.widgets._browser import KERNEL_EXEC, chromium, open_in_lab, write_notebook
+from tests.widgets._browser import pixels as _pixels
+from tests.widgets.test_browser import lab  # noqa: F401 - a fixture
+
+pytestmark = pytest.mark.slow
+
+CELLS = [
+    "from ctkit import data\n"
+    "from widgets import VolumeViewer\n"
+    "ph = data.sphere(size=(256, 256, 64), spacing=(0.5, 0.5, 1.0), radius_mm=40.0, noise_hu=150.0)\n"
+    "v = VolumeViewer(ph.image, labels=ph.labels, canvas_px=480)\n"
+    "v",
+]
+
+REPORT = ("import json; c = v._canvas; print(json.dumps({'params': v.get_params(), 'panes': c.panes, "
+          "'limits': c.view_limits(), 'crosshair': c.crosshair}))")
+
+# Arm a watcher: the ms from the next `event` on the page to the first frame whose canvas pixels differ.
+ARM = """([sel, event]) => {
+  const cv = document.querySelector(sel);
+  const ctx = cv.getContext("2d");
+  const sum = () => { const d = ctx.getImageData(0, 0, cv.width, cv.height).data; let s = 0;
+                      for (let i = 0; i < d.length; i += 7) s = (s * 31 + d[i]) | 0; return s; };
+  window.ctkitLatency = null;
+  const on = () => {
+    const t0 = performance.now(), base = sum();
+    const loop = () => {
+      const t = performance.now() - t0;
+      if (sum() !== base) { window.ctkitLatency = t; return; }
+      if (t > 5000) { window.ctkitLatency = -1; return; }
+      requestAnimationFrame(loop);
+    };
+    requestAnimationFrame(loop);
+  };
+  document.addEventListener(event, on, {capture: true, once: true});
+}"""
+
+CANVAS = ".ctkit-viewer-canvas canvas"
+
+
+def _latency(page, event: str, action) -> float:
+    page.evaluate(ARM, [CANVAS, event])
+    action()
+    end = time.monotonic() + 10
+    while time.monotonic() < end:
+        ms = page.evaluate("() => window.ctkitLatency")
+        if ms is not None:
+            assert ms >= 0, f"no new frame after the {event}"
+            time.sleep(0.15)  # let the frame settle before the next action
+            return ms
+        time.sleep(0.02)
+    raise AssertionError(f"no new frame after the {event}")
+
+
+def _report(page) -> dict:
+    return json.loads(page.evaluate(KERNEL_EXEC, REPORT))
+
+
+def test_slice_zoom_pan_window_and_crosshair_latencies_in_jupyterlab(lab):  # noqa: F811 - the fixture
+    write_notebook(lab["root"] / "slices.ipynb", CELLS)
+    with chromium(lab["tmp"] / "chromium-profile", viewport=(1280, 800)) as ctx:
+        page = open_in_lab(ctx, lab, "slices.ipynb")
+        canvas = page.locator(CANVAS).first
+        canvas.wait_for(state="visible", timeout=60_000)
+        end = time.monotonic() + 30
+        while time.monotonic() < end and (_pixels(canvas).max(axis=2) > 120).mean() < 0.05:
+            time.sleep(0.1)
+        assert (_pixels(canvas).max(axis=2) > 120).mean() > 0.05, "the slice never showed"
+        box = canvas.bounding_box()
+        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        page.mouse.click(cx, cy)  # focus the canvas for its keys
+        start = _report(page)["params"]["index"]
+        ms = {}
+
+        ms["slice (arrow key)"] = [_latency(page, "keydown", lambda: page.keyboard.press("ArrowUp")) for _ in range(4)]
+        assert _report(page)["params"]["index"] == start + 4
+
+        full = _report(page)["limits"]
+
+        def zoom():
+            page.mouse.move(cx + 40, cy - 30)
+            page.keyboard.down("Control")
+            page.mouse.wheel(0, -120)
+            page.keyboard.up("Control")
+
+        ms["zoom (ctrl + wheel)"] = [_latency(page, "wheel", zoom) for _ in range(3)]
+        r = _report(page)
+        zoomed = r["limits"]
+        assert abs(zoomed[0][1] - zoomed[0][0]) < 0.6 * abs(full[0][1] - full[0][0])
+        assert r["params"]["index"] == start + 4  # the wheel with Ctrl did not step the slice
+
+        pan = []
+        page.mouse.move(cx, cy)
+        page.mouse.down(button="middle")
+        for k in range(3):
+            pan.append(_latency(page, "mousemove", lambda k=k: page.mouse.move(cx - 30 * (k + 1), cy)))
+        page.mouse.up(button="middle")
+        ms["pan (middle drag)"] = pan
+        panned = _report(page)["limits"]
+        assert panned[0][0] > zoomed[0][0] and panned[1] == pytest.approx(zoomed[1])
+
+        window = []
+        page.mouse.move(cx, cy)
+        page.mouse.down(button="right")
+        for k in range(3):
+            window.append(_latency(page, "mousemove", lambda k=k: page.mouse.move(cx + 25 * (k + 1), cy)))
+        page.mouse.up(button="right")
+        ms["window (right drag)"] = window
+        assert _report(page)["params"]["window"][1] > 1800.0
+
+        page.keyboard.press("r")  # reset the view
+        page.locator(".ctkit-viewer-layout button", has_text="3 views").click()
+        end = time.monotonic() + 20
+        while time.monotonic() < end and canvas.bounding_box()["width"] < 1.4 * box["width"]:
+            time.sleep(0.1)
+        wide = canvas.bounding_box()
+        assert wide["width"] > 1.4 * box["width"], "the three-view layout did not widen the canvas"
+        r = _report(page)
+        assert r["panes"] == 3 and r["limits"] == full
+        # a click in the small coronal view (top right): the crosshair moves, the axial slice follows
+        sx, sy = wide["x"] + wide["width"] * 5 / 6, wide["y"] + wide["height"] / 4
+        cross = []
+        for k in range(3):
+            cross.append(_latency(page, "mousedown", lambda k=k: page.mouse.click(sx - 20 * k, sy - 15 + 20 * k)))
+        ms["crosshair (click in a small view)"] = cross
+        r = _report(page)
+        assert r["params"]["index"] == r["crosshair"][2] != start + 4
+
+    print("\nslice viewer latencies in the browser, event -> new frame (ms, median of the runs):")
+    for what, runs in ms.items():
+        print(f"  {what}: {statistics.median(runs):.0f} ms  (runs: {', '.join(f'{v:.0f}' for v in runs)})")
