@@ -33,8 +33,9 @@ from ctkit.render import (  # noqa: F401 - the plane geometry is also imported f
 from ctkit.segment import EditLog
 
 from ._base.canvas import SliceCanvas, SliceParams, step_slice  # noqa: F401 - SliceCanvas was defined here first
+from ._base.slices import SliceViewer
 from ._base.checks import check_positive, check_window
-from ._base.controls import QuietControls, close_all, widen_to
+from ._base.controls import QuietControls, close_all, flow, widen_to
 from ._base.deps import require_ipywidgets
 from ._base.pictures import mime_bundle
 
@@ -213,10 +214,13 @@ class EditWidget(SliceParams, QuietControls):
         self._w_cursor.add_class("ctkit-edit-cursor")
         self._w_status = ipw.HTML()
         self._w_status.add_class("ctkit-edit-status")
-        self._canvas = SliceCanvas(size_px=canvas_px, css_class="ctkit-edit-canvas")
+        self._canvas = SliceViewer(size_px=canvas_px, css_class="ctkit-edit-canvas", readout=False)
         self._canvas.on_mouse(self._on_mouse)
         self._window = check_window("bone")
         self._opacity = 0.45
+        self._canvas.bind(self._geom, volume=self._arr, plane=self._w_plane, index=self._w_slice,
+                          render=self._render_slice, window=(lambda: self._window, lambda w: self.set_params(window=w)),
+                          undo=lambda: self._guarded(self.undo))
 
         for w in (self._w_mode, self._w_brush, self._w_label, self._w_radius):
             w.observe(self._on_tool, names="value")
@@ -230,7 +234,7 @@ class EditWidget(SliceParams, QuietControls):
                           self._w_plane, self._w_slice,
                           ipw.HBox([self._w_undo, self._w_redo]), ipw.HBox([self._w_interp, self._w_progress]),
                           self._w_info, self._w_cursor, self._w_status])
-        self.widget = ipw.HBox([self._canvas.widget, tools])
+        self.widget = flow([self._canvas.panel, tools], grow_min="320px")
         self.widget.add_class("ctkit-edit")
         self.set_params(label=label, radius_mm=radius_mm, mode=mode, brush=brush, plane=plane, index=index,
                         window=window, opacity=opacity)
@@ -450,16 +454,20 @@ class EditWidget(SliceParams, QuietControls):
     def slice_rgb(self) -> np.ndarray:
         """The current slice as an (rows, cols, 3) uint8 picture with the labels in colour."""
         p = self.get_params()
-        key = (p["plane"], p["index"], self._window)
+        return self._render_slice(p["plane"], p["index"])
+
+    def _render_slice(self, plane: str, index: int) -> np.ndarray:
+        """Any slice as an (rows, cols, 3) uint8 picture with the labels in colour."""
+        key = (plane, index, self._window)
         grey = self._grey_cache.get(key)
         if grey is None:
-            grey = window_to_uint8(plane_of(self._arr, p["plane"], p["index"]), *self._window)
+            grey = window_to_uint8(plane_of(self._arr, plane, index), *self._window)
             if len(self._grey_cache) > 64:
                 self._grey_cache.clear()
             self._grey_cache[key] = grey
         img = self.log.labels
         view = sitk.GetArrayViewFromImage(img)
-        lab = np.array(plane_of(view, p["plane"], p["index"]))
+        lab = np.array(plane_of(view, plane, index))
         del view
         return slice_rgb(grey, lab, opacity=self._opacity)
 

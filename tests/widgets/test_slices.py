@@ -157,3 +157,47 @@ def test_a_volume_stored_feet_first_is_shown_head_up():
     assert y0 < y1  # row 0 (the last k slice: the feet) at the bottom of the screen
     assert {t.get_text(): t.get_position() for t in v._canvas.ax.texts}["S"][1] > 0.9
     v.close()
+
+
+def test_the_edit_widget_paints_in_three_views_and_ctrl_z_undoes():
+    from widgets.edit import EditWidget
+
+    arr = np.full((8, 16, 16), -1000, np.int16)
+    w = EditWidget(array_to_image(arr), label=1, radius_mm=2.0, canvas_px=120)
+    w._canvas.set_panes(3)
+    css = "ctkit-edit-canvas"
+    mouse(w, css, "button_press", 8, 8, button=0, buttons=1)
+    mouse(w, css, "button_release", 8, 8, button=0, buttons=0)
+    assert w.log.n_edits == 1
+    coronal = w._canvas._sides[0].image.get_array()
+    assert (np.abs(coronal.astype(int) - coronal[0, 0].astype(int)).max(axis=2) > 20).any()  # the paint shows
+    key(w, css, "ctrl+z")
+    assert w.log.labels is not None and int(sitk_sum(w.log.labels)) == 0
+    w.close()
+
+
+def sitk_sum(img):
+    import SimpleITK as sitk
+
+    return sitk.GetArrayViewFromImage(img).sum()
+
+
+def test_the_snake_shows_its_speed_image_and_undoes_a_removed_seed():
+    from widgets.snake import SnakeWidget
+
+    arr = np.full((8, 24, 24), -1000, np.int16)
+    arr[:, 6:18, 6:18] = 1500
+    w = SnakeWidget(array_to_image(arr), lower=500, upper=3000, seeds=[((12.0, 12.0, 4.0), 2.0)],
+                    view_size=(60, 60), canvas_px=120)
+    grey = w._canvas._main.image.get_array().copy()
+    w._w_speed.value = True
+    speed = w._canvas._main.image.get_array()
+    assert not np.array_equal(grey, speed)
+    assert tuple(speed[1, 1]) == (20, 60, 230)  # -1000 HU: speed -1, blue
+    assert tuple(speed[12, 12]) == (255, 255, 255)  # 1500 HU, well inside the range: speed +1, white
+    w.remove_seed(0)
+    assert w.seeds == []
+    key(w, "ctkit-snake-canvas", "ctrl+z")
+    assert len(w.seeds) == 1 and w.seeds[0].radius_mm == 2.0
+    assert w.undo_seed() is False  # nothing left to take back
+    w.close()

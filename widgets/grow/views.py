@@ -38,15 +38,18 @@ class GrowViews:
     def _refresh_slice(self) -> None:
         with self._lock:
             plane, index = self._w_plane.value, int(self._w_slice.value)
-            level, width = self._window
-            rgb = render_rgb(self._arr, plane, index, level=level, width=width, labels_arr=self._result_arr,
-                             opacity=self._opacity)
-            self._canvas.show(rgb, plane_spacing(self._geom.spacing, plane), redraw=False)
+            self._canvas.show(self._render_slice(plane, index), plane_spacing(self._geom.spacing, plane), redraw=False)
             circles = []
             for n, row, col, r in sphere_circles(self._geom, plane, index, self._seeds):
                 style = "-" if n == self._selected else "--"
                 circles.append((row, col, r, label_colour(self._seeds[n].label), style))
             self._canvas.set_circles(circles)
+
+    def _render_slice(self, plane: str, index: int) -> np.ndarray:
+        """Any slice as an (rows, cols, 3) uint8 picture, the grown labels in colour."""
+        level, width = self._window
+        return render_rgb(self._arr, plane, index, level=level, width=width, labels_arr=self._result_arr,
+                          opacity=self._opacity)
 
     def _seed_under(self, row: float, col: float) -> int | None:
         """The seed whose circle on the slice shown holds pixel (row, col), the nearest centre first."""

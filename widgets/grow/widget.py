@@ -18,7 +18,8 @@ from ctkit.pipeline import PARAMS, validate_params
 from ctkit.render import PLANES, plane_to_index
 from ctkit.segment import Sphere, grow_from_seeds
 
-from .._base.canvas import SliceCanvas, SliceParams, step_slice
+from .._base.canvas import SliceCanvas, SliceParams, step_slice  # noqa: F401 - SliceCanvas was imported from here
+from .._base.slices import SliceViewer
 from .._base.checks import check_known, check_positive
 from .._base.controls import close_all, flow, widen_to
 from .._base.deps import require_ipywidgets
@@ -227,8 +228,11 @@ class GrowWidget(GrowViews, PipelineParams, SliceParams, JobWidget):
         self._w_plane = classed(ipw.ToggleButtons(options=PLANES, value="axial", description="plane"), "ctkit-plane")
         self._w_slice = classed(ipw.IntSlider(min=0, max=1, value=0, description="slice", continuous_update=True),
                                 "ctkit-slice-index")
-        self._canvas = SliceCanvas(size_px=canvas_px, css_class="ctkit-grow-canvas")
+        self._canvas = SliceViewer(size_px=canvas_px, css_class="ctkit-grow-canvas")
         self._canvas.on_mouse(self._on_mouse)
+        self._canvas.bind(self._geom, volume=self._arr, plane=self._w_plane, index=self._w_slice,
+                          render=self._render_slice, window=(lambda: self._window, lambda w: self.set_params(window=w)),
+                          undo=lambda: self._guarded(self.undo))
         self._scene = Scene(window_size=view_size, styles={
             "labels": {"scalars": "ctkit_rgb", "rgb": True, "preference": "cell", "smooth_shading": True,
                        "specular": 0.2},
@@ -244,7 +248,7 @@ class GrowWidget(GrowViews, PipelineParams, SliceParams, JobWidget):
         self._w_plane.observe(self._on_plane, names="value")
         self._w_slice.observe(self._on_slice, names="value")
 
-        views = flow([ipw.VBox([self._canvas.widget, self._w_plane, self._w_slice]), self._scene.widget])
+        views = flow([ipw.VBox([self._canvas.panel, self._w_plane, self._w_slice]), self._scene.widget])
         seed_box = ipw.VBox([ipw.HBox([self._w_label, self._w_new_name, self._w_new]), self._w_radius,
                              self._w_seeds, ipw.HBox([self._w_undo, self._w_remove])])
         param_box = ipw.VBox([self._w[k] for k in GROW_PARAMS])

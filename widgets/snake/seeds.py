@@ -48,7 +48,9 @@ class SeedTools:
         """Add a seed bubble at world ``center_mm``; returns its position in :attr:`seeds` (now selected)."""
         r = float(self._w_radius.value) if radius_mm is None else radius_mm
         lab = int(self._w_label.value) if label is None else label
+        before = list(self._seeds)
         self.set_params(seeds=[*self._seeds, Sphere(tuple(np.asarray(center_mm, float)), r, lab)])
+        self._seed_history().append(before)
         return len(self._seeds) - 1
 
     def move_seed(self, i: int, center_mm=None, *, radius_mm=None, label=None) -> None:
@@ -68,7 +70,27 @@ class SeedTools:
             raise ParameterError(f"seed {i!r} outside 0..{len(self._seeds) - 1}")
         seeds = list(self._seeds)
         del seeds[i]
+        before = list(self._seeds)
         self.set_params(seeds=seeds)
+        self._seed_history().append(before)
+
+    def undo_seed(self) -> bool:
+        """Take back the last seed added or removed (with the mouse, the buttons or these calls).
+
+        Returns False when there is nothing to take back. ``ctrl+z`` on the
+        slice view calls it.
+        """
+        history = self._seed_history()
+        if not history:
+            return False
+        self.set_params(seeds=history.pop())
+        return True
+
+    def _seed_history(self) -> list:
+        """The seed lists before each add or remove, the latest last (at most 100)."""
+        h = self.__dict__.setdefault("_seeds_before", [])
+        del h[:-100]
+        return h
 
     # -- internals: seed controls --------------------------------------------------------------
     def _sync_seed_list(self, *, load_tool: bool = False) -> None:

@@ -6,15 +6,19 @@ import threading
 import time
 
 import numpy as np
+import SimpleITK as sitk
 
 from ctkit.convert import array_to_image, index_to_world
 from ctkit.errors import CTKitError, ParameterError
-from ctkit.render import plane_of, plane_shape, plane_spacing, slice_rgb, sphere_circles, window_to_uint8
+from ctkit.render import LABEL_COLOURS, plane_of, plane_shape, plane_spacing, slice_rgb, sphere_circles, window_to_uint8
+from ctkit.segment import intensity_region
 from ctkit.surface import marching_cubes
 
 __all__ = ["FrameViews", "Frames", "SEED_COLOURS"]
 
 SEED_COLOURS = ("#00e5ff", "#ffd600")  # other seeds, the selected one
+SPEED_LOW = np.array([20.0, 60.0, 230.0], np.float32)  # speed -1: the bubbles shrink (ITK-SNAP's blue)
+SPEED_HIGH = np.array([255.0, 255.0, 255.0], np.float32)  # speed +1: they grow
 
 
 class Frames:
@@ -90,6 +94,43 @@ class FrameViews:
             self._grey_cache[key] = g
         return g
 
+    def _render_slice(self, plane: str, index: int) -> np.ndarray:
+        """Any slice as an (rows, cols, 3) uint8 picture: the grey CT, or the speed image with the speed
+        toggle on; the snake's frame shown in colour."""
+        labels = self._labels_plane(getattr(self, "_drawn_crop", None), plane, index)
+        if not self._w_speed.value:
+            return slice_rgb(self._grey(plane, index), labels, opacity=self._opacity)
+        rgb = self._speed_rgb(plane, index).copy()
+        on = labels > 0
+        if on.any() and self._opacity > 0:
+            colours = LABEL_COLOURS[(labels[on].astype(np.int64) - 1) % len(LABEL_COLOURS)]
+            rgb[on] = (rgb[on] * (1 - self._opacity) + colours * self._opacity).astype(np.uint8)
+        return rgb
+
+    def _speed_rgb(self, plane: str, index: int) -> np.ndarray:
+        """The speed image on one slice in ITK-SNAP's colours: -1 blue (the bubbles shrink), +1 white (they grow).
+
+        The speed given to the widget, or :func:`ctkit.segment.intensity_region`
+        of the slice with the current HU range and smoothness (the same values
+        the whole volume's speed has on this slice).
+        """
+        p = self._params
+        key = ("speed", plane, index, p["lower"], p["upper"], p["smoothness"], self._speed_given)
+        rgb = self._grey_cache.get(key)
+        if rgb is None:
+            if self._speed_given:
+                s = plane_of(sitk.GetArrayViewFromImage(self._speed), plane, index).astype(np.float32)
+            else:
+                hu = np.ascontiguousarray(plane_of(self._arr, plane, index))[None]
+                s = sitk.GetArrayFromImage(intensity_region(array_to_image(hu), lower=p["lower"], upper=p["upper"],
+                                                            smoothness=p["smoothness"]))[0]
+            t = ((np.clip(s, -1.0, 1.0) + 1.0) / 2.0)[..., None]
+            rgb = (SPEED_LOW * (1.0 - t) + SPEED_HIGH * t).astype(np.uint8)
+            if len(self._grey_cache) > 64:
+                self._grey_cache.clear()
+            self._grey_cache[key] = rgb
+        return rgb
+
     def _labels_plane(self, crop: np.ndarray | None, plane: str, index: int) -> np.ndarray:
         """The plane of the full label map holding ``crop`` in the roi box."""
         nx, ny, nz = self._geom.size
@@ -127,8 +168,8 @@ class FrameViews:
 
     def _draw_slice(self, crop) -> None:
         plane, index = self._w_plane.value, int(self._w_slice.value)
-        rgb = slice_rgb(self._grey(plane, index), self._labels_plane(crop, plane, index), opacity=self._opacity)
-        self._canvas.show(rgb, plane_spacing(self._geom.spacing, plane), redraw=False)
+        self._drawn_crop = crop
+        self._canvas.show(self._render_slice(plane, index), plane_spacing(self._geom.spacing, plane), redraw=False)
         self._canvas.set_circles(self._seed_circles(plane, index))
 
     def _current_crop(self):

@@ -17,7 +17,8 @@ from ctkit.pipeline import PARAMS
 from ctkit.render import PLANES
 from ctkit.segment import Sphere, intensity_region, region_competition
 
-from .._base.canvas import SliceCanvas, SliceParams
+from .._base.canvas import SliceCanvas, SliceParams  # noqa: F401 - SliceCanvas was imported from here
+from .._base.slices import SliceViewer
 from .._base.checks import (
     check_downsample,
     check_finite,
@@ -239,8 +240,16 @@ class SnakeWidget(SeedTools, FrameViews, PipelineParams, SliceParams, JobWidget)
         self._w_plane.add_class("ctkit-plane")
         self._w_slice = ipw.IntSlider(min=0, max=1, value=0, description="slice", continuous_update=True)
         self._w_slice.add_class("ctkit-slice-index")
-        self._canvas = SliceCanvas(size_px=canvas_px, css_class="ctkit-snake-canvas")
+        self._canvas = SliceViewer(size_px=canvas_px, css_class="ctkit-snake-canvas")
         self._canvas.on_mouse(self._on_mouse)
+        self._canvas.bind(self._geom, volume=self._arr, plane=self._w_plane, index=self._w_slice,
+                          render=self._render_slice, window=(lambda: self._window, lambda w: self.set_params(window=w)),
+                          undo=lambda: self._guarded(self.undo_seed))
+        self._w_speed = ipw.ToggleButton(value=False, description="speed", icon="tint",
+                                         tooltip="show the speed image the bubbles grow in (blue: shrink, white: grow)",
+                                         layout=ipw.Layout(width="90px"))
+        self._w_speed.add_class("ctkit-snake-speed")
+        self._canvas.bar.children = (*self._canvas.bar.children, self._w_speed)
         self._scene = Scene(window_size=view_size, styles={
             "snake": {"color": "ivory", "specular": 0.3, "smooth_shading": True},
             "seeds": {"color": "gold", "opacity": 0.6},
@@ -261,13 +270,14 @@ class SnakeWidget(SeedTools, FrameViews, PipelineParams, SliceParams, JobWidget)
         self._w_t.observe(self._on_t, names="value")
         self._w_plane.observe(self._on_plane, names="value")
         self._w_slice.observe(self._on_slice, names="value")
+        self._w_speed.observe(lambda _: self._on_slice({}), names="value")
 
         weights = ipw.VBox([self._w_curv, self._w_prop, self._w_niter, self._w_every, self._w_lower,
                             self._w_upper])
         seed_box = ipw.VBox([self._w_seeds, ipw.HBox([self._w_add, self._w_remove]), self._w_x, self._w_y,
                              self._w_z, self._w_radius, self._w_label, self._w_click])
         run_box = ipw.HBox([self._w_run, self._w_pause, self._w_reset, self._w_progress])
-        views = flow([ipw.VBox([self._canvas.widget, self._w_plane, self._w_slice]), self._scene.widget])
+        views = flow([ipw.VBox([self._canvas.panel, self._w_plane, self._w_slice]), self._scene.widget])
         self.widget = ipw.VBox([views, ipw.HBox([self._w_t, self._w_t_info]), run_box, self._w_status,
                                 flow([seed_box, weights], grow_min="310px")])
         self.widget.add_class("ctkit-snake")
