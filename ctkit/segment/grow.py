@@ -36,8 +36,9 @@ How it works
    of the chain and continued through the posterior elements and sideways
    (:mod:`ctkit.segment.intervertebral`: the facet joints lie behind their
    disc, at about its level); the bone of the two labels on that plane beyond
-   the disc costs as much as a clear joint space, and the competition runs
-   once more.
+   the disc costs as much as a clear joint space (at a chain's end with a
+   background seed beyond it, the background's bone on the plane too: it
+   continues the chain past that end), and the competition runs once more.
 5. **Background.** Bone that belongs to no seeded label must go somewhere:
    ``label=0`` spheres seed it explicitly; with ``auto_background`` the bone
    one step beyond each end of a chain of seeds (the next vertebra of a
@@ -539,13 +540,16 @@ def grow_from_seeds(
 
     # -- automatic background
     bg_world = []
+    bg_ends: set[int] = set()  # labels with a background seed beyond them
     h = grid.h
     if auto_background:
         centres = np.array([np.mean(v, axis=0) for v in seed_centres.values()], float)
+        keys = list(seed_centres)
         for p in _chain_ends(centres, bone, h):
             if src_label[p] == 0:
                 src_label[p] = -1
                 bg_world.append(grid.world_of(p))
+                bg_ends.add(keys[int(np.argmin(((centres - np.asarray(p)) ** 2).sum(axis=1)))])
 
     # -- joint spaces and the competition
     t0 = time.perf_counter()
@@ -581,7 +585,8 @@ def grow_from_seeds(
         planes = disc_planes(nodes, bone.shape, h, node_label, centres_mm)
         # the plane is a joint: as costly as a clear joint space (sheetness 200 HU above joint_hu)
         barrier = 1.0 + weight * 200.0 / _JOINT_SCALE_HU
-        if planes and plane_barrier(nodes, bone.shape, h, node_label, node_cost, planes, barrier_cost=barrier):
+        if planes and plane_barrier(nodes, bone.shape, h, node_label, node_cost, planes, barrier_cost=barrier,
+                                    background_ends=bg_ends):
             _dist, node_label = geodesic_labels(nodes, bone.shape, h, src_flat, src_lab, node_cost=node_cost)
             del _dist
             node_label[node_label < 0] = 0

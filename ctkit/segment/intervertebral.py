@@ -162,7 +162,7 @@ def disc_planes(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray, c
 
 
 def plane_barrier(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray, node_cost: np.ndarray,
-                  planes, *, barrier_cost: float, reach: float = 2.0) -> int:
+                  planes, *, barrier_cost: float, background_ends=frozenset(), reach: float = 2.0) -> int:
     """Raise ``node_cost`` on each plane beyond its disc to the disc's own cost; returns the voxels raised.
 
     The voxels raised are those of the plane's two labels (``node_label``, a
@@ -170,13 +170,20 @@ def plane_barrier(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray,
     disc's radius plus one voxel from its centre and closer than ``reach``
     times that radius plus 50 mm. Their cost becomes at least
     ``barrier_cost`` and at least the median cost of the labels' voxels on
-    the plane within the disc (what crossing the disc costs).
+    the plane within the disc (what crossing the disc costs). For a plane
+    next to a chain's end in ``background_ends`` (a label with a background
+    seed beyond it, e.g. the next bone of a spine), the background's voxels
+    (label 0) on it are raised as well: that background continues the chain
+    beyond its end and is cut from the end's neighbour by the same plane.
     """
     h = np.asarray(spacing_zyx, float)
     coords = np.stack(np.unravel_index(nodes, tuple(shape)), axis=1).astype(np.float64) * h[None, :]
     raised = 0
     for pl in planes:
-        mine = np.flatnonzero((node_label == pl.lower) | (node_label == pl.upper))
+        mine = (node_label == pl.lower) | (node_label == pl.upper)
+        if pl.lower in background_ends or pl.upper in background_ends:
+            mine |= node_label == 0  # the background beyond the chain's end: the plane holds it too
+        mine = np.flatnonzero(mine)
         if mine.size == 0:
             continue
         d = coords[mine] - pl.point[None, :]

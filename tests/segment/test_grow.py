@@ -266,3 +266,28 @@ def test_facet_contact_is_cut_along_the_disc_plane():
     # without the plane the lower vertebra takes the bottom of the upper one's processes (a shorter path)
     lab0 = sitk.GetArrayFromImage(grow_from_seeds(_facet_phantom(), seeds, facet_cut=False, **kw))
     assert (lab0[14:17, 4:7, 6:14] == 1).any()
+
+
+def test_plane_barrier_raises_the_planes_bone_beyond_the_disc_and_the_background_at_a_chain_end():
+    from ctkit.segment.intervertebral import disc_planes, plane_barrier
+
+    m = np.zeros((24, 30, 14), bool)  # z, y, x: two bodies (y 14-26) with a disc at z 10-12, an arch behind (y 2-6)
+    m[2:10, 14:26, 2:12] = m[13:21, 14:26, 2:12] = True
+    m[2:21, 2:6, 2:12] = True
+    nodes = np.flatnonzero(m)
+    z, y, _ = np.unravel_index(nodes, m.shape)
+    label = np.where(z < 11.5, 1, 2)
+    label[(y < 6) & (z < 4)] = 0  # background (beyond the chain's end) has taken the bottom of the arch
+    centres = {1: np.array([6.0, 20, 7]), 2: np.array([17.0, 20, 7])}
+    (plane,) = disc_planes(nodes, m.shape, (1.0, 1.0, 1.0), label, centres)
+    assert abs(plane.point[0] - 11.0) < 0.6 and plane.normal[0] > 0.99
+    on_plane = np.abs(z - plane.point[0]) <= 0.5
+    for ends, raised_bg in ((set(), False), ({1}, True)):
+        label_bg = label.copy()
+        label_bg[(y < 6) & on_plane] = 0
+        cost = np.ones(nodes.size)
+        n = plane_barrier(nodes, m.shape, (1.0, 1.0, 1.0), label_bg, cost, [plane], barrier_cost=9.0,
+                          background_ends=ends)
+        arch = (y < 6) & on_plane
+        assert n == np.count_nonzero(cost > 1) and (cost[~on_plane] == 1).all()
+        assert (cost[arch] == 9.0).all() == raised_bg
