@@ -177,23 +177,24 @@ def plane_barrier(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray,
     beyond its end and is cut from the end's neighbour by the same plane.
     """
     h = np.asarray(spacing_zyx, float)
-    coords = np.stack(np.unravel_index(nodes, tuple(shape)), axis=1).astype(np.float64) * h[None, :]
+    coords = (np.stack(np.unravel_index(nodes, tuple(shape)), axis=1) * h[None, :]).astype(np.float32)
     raised = 0
     for pl in planes:
+        off = coords @ pl.normal.astype(np.float32) - np.float32(pl.point @ pl.normal)
         mine = (node_label == pl.lower) | (node_label == pl.upper)
         if pl.lower in background_ends or pl.upper in background_ends:
             mine |= node_label == 0  # the background beyond the chain's end: the plane holds it too
-        mine = np.flatnonzero(mine)
-        if mine.size == 0:
+        band = np.flatnonzero(mine & (np.abs(off) <= 0.5 * float(np.abs(pl.normal) @ h)))
+        del mine
+        if band.size == 0:
             continue
-        d = coords[mine] - pl.point[None, :]
-        off = d @ pl.normal
-        band = np.abs(off) <= 0.5 * float(np.abs(pl.normal) @ h)
-        r = np.linalg.norm(d - off[:, None] * pl.normal[None, :], axis=1)
-        inside = band & (r <= pl.radius_mm)
-        disc_cost = float(np.median(node_cost[mine[inside]])) if inside.any() else 1.0
+        d = coords[band] - pl.point[None, :].astype(np.float32)
+        r = np.linalg.norm(d - off[band, None] * pl.normal[None, :].astype(np.float32), axis=1)
+        del d, off
+        inside = band[r <= pl.radius_mm]
+        disc_cost = float(np.median(node_cost[inside])) if inside.size else 1.0
         target = max(disc_cost, barrier_cost)
-        out = mine[band & (r > pl.radius_mm + float(h.max())) & (r < reach * pl.radius_mm + 50.0)]
+        out = band[(r > pl.radius_mm + float(h.max())) & (r < reach * pl.radius_mm + 50.0)]
         node_cost[out] = np.maximum(node_cost[out], target)
         raised += int(out.size)
     return raised
