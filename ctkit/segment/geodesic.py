@@ -13,10 +13,11 @@ The queue is a bucket queue (Dial 1969): every step settles all pending voxels
 whose distance lies within one bucket width of the smallest, which is the
 smallest edge weight (shortest step x smallest cost), so no voxel of a bucket
 can improve another of the same bucket and the result is that of Dijkstra;
-a voxel reached by equal paths from two labels takes the larger label. A voxel improved after it was settled (a
-rounding-level case) simply enters the queue again, so the distances are
-exact in any case. The numpy work is vectorised over each bucket, about a
-hundred buckets per 100 mm of path.
+a voxel reached by equal paths from two labels takes the larger label. A
+voxel improved after it was settled (a rounding-level case) simply enters the
+queue again, so the distances are exact in any case. The numpy work is
+vectorised over each bucket: one bucket per smallest step of path (about 50
+per 100 mm at 2 mm voxels).
 """
 
 from __future__ import annotations
