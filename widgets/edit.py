@@ -38,6 +38,7 @@ from ._base.checks import check_positive, check_window
 from ._base.controls import QuietControls, close_all, flow, widen_to
 from ._base.deps import require_ipywidgets
 from ._base.pictures import mime_bundle
+from .edit_tools import EditTools
 
 __all__ = ["EditWidget", "SliceCanvas", "slice_rgb", "plane_to_index", "index_to_plane"]
 
@@ -59,8 +60,8 @@ def _count_labels(image: sitk.Image) -> dict[int, int]:
     return {int(v): int(c) for v, c in enumerate(counts) if v > 0 and c > 0}
 
 
-class EditWidget(SliceParams, QuietControls):
-    """Paint and erase a label map on a slice with a brush; undo, redo, interpolate between slices.
+class EditWidget(EditTools, SliceParams, QuietControls):
+    """Paint and erase a label map on a slice with a brush; scissors, islands; undo, redo, interpolate.
 
     Every change runs through an :class:`ctkit.segment.EditLog` (exposed as
     :attr:`log`): a mouse stroke is a series of ``paint``/``erase`` steps
@@ -97,6 +98,17 @@ class EditWidget(SliceParams, QuietControls):
         Size of the slice figure in pixels.
     max_undo : int
         Changes kept for undo.
+    view_px : int
+        Size of the 3-D view of the label in pixels.
+    tool, hu_range, cut, outside, slab, island_click, min_voxels
+        The Segment-Editor tools (:mod:`widgets.edit_tools`): what the left
+        button does (``"brush"``, ``"scissors"``: drag an outline and release
+        to cut through the slices, ``"islands"``: a click keeps or removes the
+        piece under it); the brush's editable range ``hu_range=(lower,
+        upper)`` HU (None: every HU); the scissors' ``cut`` (``"erase"`` /
+        ``"fill"``), ``outside`` and ``slab`` (slices each side of the one
+        shown, 0: all); ``island_click`` (``"keep"`` / ``"remove"``) and the
+        "remove small" button's ``min_voxels``.
 
     Attributes
     ----------
@@ -137,7 +149,8 @@ class EditWidget(SliceParams, QuietControls):
 
     def __init__(self, volume: sitk.Image, labels=None, *, label: int = 1, radius_mm: float = 2.0,
                  mode: str = "paint", brush: str = "disc", plane: str = "axial", index: int | None = None,
-                 window="bone", opacity: float = 0.45, canvas_px: int = 480, max_undo: int = 50):
+                 window="bone", opacity: float = 0.45, canvas_px: int = 480, max_undo: int = 50,
+                 view_px: int = 240, **tool_params):
         ipw = require_ipywidgets()
         self._geom = geometry(volume)
         if volume.GetNumberOfComponentsPerPixel() != 1:
@@ -230,26 +243,29 @@ class EditWidget(SliceParams, QuietControls):
         self._w_redo.on_click(lambda _: self._guarded(self.redo))
         self._w_interp.on_click(lambda _: self._guarded(self.interpolate))
 
+        seg_tools, view3d = self._init_tools(ipw, view_px=view_px)  # scissors, islands, HU range, 3-D view
         tools = ipw.VBox([self._w_mode, self._w_brush, ipw.HBox([self._w_label, self._w_swatch]), self._w_radius,
-                          self._w_plane, self._w_slice,
+                          seg_tools, self._w_plane, self._w_slice,
                           ipw.HBox([self._w_undo, self._w_redo]), ipw.HBox([self._w_interp, self._w_progress]),
                           self._w_info, self._w_cursor, self._w_status])
-        self.widget = flow([self._canvas.panel, tools], grow_min="320px")
+        self.widget = flow([self._canvas.panel, tools, view3d], grow_min="320px")
         self.widget.add_class("ctkit-edit")
         self.set_params(label=label, radius_mm=radius_mm, mode=mode, brush=brush, plane=plane, index=index,
-                        window=window, opacity=opacity)
+                        window=window, opacity=opacity, **tool_params)
         self._ready = True
         self._update_info()
+        self._request_surface()
 
     # -- parameters ---------------------------------------------------------------------------
     def get_params(self) -> dict:
         """Brush (``label``, ``radius_mm``, ``mode``, ``brush``) and view (``plane``, ``index``, ``window``, ``opacity``)."""
         return {"label": int(self._w_label.value), "radius_mm": float(self._w_radius.value),
                 "mode": self._w_mode.value, "brush": self._w_brush.value, "plane": self._w_plane.value,
-                "index": int(self._w_slice.value), "window": tuple(self._window), "opacity": float(self._opacity)}
+                "index": int(self._w_slice.value), "window": tuple(self._window), "opacity": float(self._opacity),
+                **self._tool_params()}
 
     def set_params(self, *, label=None, radius_mm=None, mode=None, brush=None, plane=None, index=None,
-                   window=None, opacity=None) -> None:
+                   window=None, opacity=None, **tool_params) -> None:
         """Set any of the parameters :meth:`get_params` returns (all checked before any changes).
 
         Raises
@@ -270,6 +286,10 @@ class EditWidget(SliceParams, QuietControls):
         if brush is not None and brush not in BRUSHES:
             raise ParameterError(f"brush {brush!r} unknown; use one of {BRUSHES}")
         view = self._check_slice_params(plane, index, window, opacity)
+        bad = sorted(set(tool_params) - set(self._tool_params()))
+        if bad:
+            raise ParameterError(f"unknown parameter(s) {bad}; EditWidget takes {sorted(self.get_params())}")
+        tools = self._check_tool_params(**tool_params)
         with self._lock, self._quiet():
             if label is not None:
                 self._w_label.value = int(label)
@@ -280,6 +300,7 @@ class EditWidget(SliceParams, QuietControls):
             if brush is not None:
                 self._w_brush.value = brush
             self._set_slice_params(*view)
+            self._set_tool_params(tools)
         self._update_swatch()
         self.refresh()
 
@@ -287,7 +308,7 @@ class EditWidget(SliceParams, QuietControls):
         """Call ``handler(change)`` after each change of the labels.
 
         ``change`` is a dict: ``"op"`` (``"stroke"``, ``"undo"``, ``"redo"``,
-        ``"interpolate"``), ``"old"`` and ``"new"`` (label images),
+        ``"interpolate"``, ``"scissors"``, ``"islands"``), ``"old"`` and ``"new"`` (label images),
         ``"n_edits"`` (manual edits in the log) and ``"owner"`` (this widget).
         Handlers may run on a widget callback thread.
         """
@@ -481,8 +502,9 @@ class EditWidget(SliceParams, QuietControls):
         self._canvas.show(self.slice_rgb(), plane_spacing(self._geom.spacing, p["plane"]))
 
     def close(self) -> None:
-        """Close the ipywidgets and the figure."""
+        """Close the ipywidgets, the figure and the 3-D view."""
         self._canvas.close()
+        self._scene.close()
         close_all(self.widget)
 
     # -- internals ----------------------------------------------------------------------------
@@ -499,7 +521,7 @@ class EditWidget(SliceParams, QuietControls):
         if isinstance(lab, bool) or not isinstance(lab, (int, np.integer)) or not 1 <= int(lab) <= self._max_value:
             raise ParameterError(f"label must be a whole number 1..{self._max_value}, got {lab!r}")
         return {"mode": mode, "radius_mm": float(r), "label": int(lab),
-                "plane": p["plane"] if brush == "disc" else None}
+                "plane": p["plane"] if brush == "disc" else None, "hu_range": self._brush_range()}
 
     def _begin_stroke(self, tool: dict) -> None:
         self._stroke = {"before": self.log.labels, "last": None, "tool": tool}
@@ -526,12 +548,7 @@ class EditWidget(SliceParams, QuietControls):
             dabs = [last + (p - last) * (k / n) for k in range(1, n + 1)]
         t0 = time.perf_counter()
         for c in dabs:
-            center = [round(float(v), 4) for v in c]
-            if tool["mode"] == "paint":
-                self.log.paint(center_mm=center, radius_mm=tool["radius_mm"], label=tool["label"],
-                               plane=tool["plane"])
-            else:
-                self.log.erase(center_mm=center, radius_mm=tool["radius_mm"], plane=tool["plane"])
+            self._dab([round(float(v), 4) for v in c], tool)  # paint/erase, within the HU range when it is on
         t1 = time.perf_counter()
         st["last"] = p
         self.refresh()
@@ -565,6 +582,7 @@ class EditWidget(SliceParams, QuietControls):
     def _changed(self, op: str, old: sitk.Image) -> None:
         self.refresh()
         self._update_info()
+        self._request_surface()
         change = {"op": op, "old": old, "new": self.log.labels, "n_edits": self.log.n_edits, "owner": self}
         for h in list(self._observers):
             h(change)
@@ -624,6 +642,8 @@ class EditWidget(SliceParams, QuietControls):
         if kind == "leave":
             self._canvas.set_cursor(None)
             self._w_cursor.value = ""
+            return
+        if self._tool_mouse(kind, row, col, event):  # scissors and islands (edit_tools)
             return
         if kind == "release":
             if self._stroke is not None:

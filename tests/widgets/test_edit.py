@@ -52,11 +52,14 @@ def disc_voxels(center_ij, r_mm) -> np.ndarray:
 def test_params_round_trip(widget):
     p = widget.get_params()
     assert p == {"label": 2, "radius_mm": 2.0, "mode": "paint", "brush": "disc", "plane": "axial", "index": 4,
-                 "window": (400.0, 1800.0), "opacity": 0.45}
+                 "window": (400.0, 1800.0), "opacity": 0.45, "tool": "brush", "hu_range": None, "cut": "erase",
+                 "outside": False, "slab": 0, "island_click": "keep", "min_voxels": 100}
     widget.set_params(label=5, radius_mm=3.5, mode="erase", brush="ball", plane="coronal", window=(40, 400),
-                      opacity=0.7)
+                      opacity=0.7, tool="scissors", hu_range=(200, 1500), cut="fill", outside=True, slab=2,
+                      island_click="remove", min_voxels=7)
     p = widget.get_params()
     assert (p["plane"], p["index"], p["mode"]) == ("coronal", 15, "erase")
+    assert (p["tool"], p["hu_range"], p["cut"], p["slab"]) == ("scissors", (200.0, 1500.0), "fill", 2)
     assert round_trip(EditWidget(volume(), canvas_px=100), p) == p
 
 
@@ -257,3 +260,133 @@ def test_importing_ipympl_for_the_canvas_keeps_pyplots_backend():
     before = matplotlib.get_backend()
     require_ipympl()
     assert matplotlib.get_backend() == before
+
+
+# ------------------------------------------------------------------ Segment-Editor tools (widgets/edit_tools.py)
+
+BONE = np.zeros((SIZE[2], SIZE[1], SIZE[0]), bool)
+BONE[:, 8:22, 10:30] = True  # where volume() holds 700 HU
+
+
+def test_brush_paints_only_within_the_hu_range(widget):
+    widget.set_params(hu_range=(0, 3000), radius_mm=3.0)
+    assert control(widget, "ctkit-edit-range-on").value
+    send(widget, "button_press", 8.0, 6.0)  # a stroke from soft tissue (-1000 HU) into the bone block
+    send(widget, "motion_notify", 8.0, 15.0)
+    send(widget, "button_release", 8.0, 15.0, buttons=0)
+    labels = arr(widget.result)
+    expected = np.zeros(labels.shape[1:], bool)
+    for i in (6.0, 9.0, 12.0, 15.0):  # dabs half a radius (1.5 mm = 3 voxels) apart
+        expected |= disc_voxels((i, 8.0), 3.0)
+    np.testing.assert_array_equal(labels[4] == 2, expected & BONE[4])
+    assert {s["op"] for s in widget.log.steps} == {"paint_in_range"}
+    assert widget.log.steps[0]["params"]["lower"] == 0.0 and "volume" not in widget.log.steps[0]["params"]
+    # the erasing brush keeps to the range too, and the log replays
+    widget.set_params(mode="erase", hu_range=(-2000, -500))
+    widget.erase(world(11, 8, 4))
+    np.testing.assert_array_equal(arr(widget.result)[4] == 2, expected & BONE[4])
+    np.testing.assert_array_equal(arr(widget.replay()), arr(widget.result))
+    with pytest.raises(ParameterError, match="above upper"):
+        widget.set_params(hu_range=(500, 100))
+    control(widget, "ctkit-edit-range-lo").value = 900.0  # typed in: the next dab refuses the range
+    control(widget, "ctkit-edit-range-hi").value = 800.0
+    widget.set_params(mode="paint")
+    send(widget, "button_press", 15.0, 20.0)
+    send(widget, "button_release", 15.0, 20.0, buttons=0)
+    assert "above upper" in control(widget, "ctkit-edit-status").value
+
+
+def _ones_widget(**kw):
+    vol = volume()
+    return EditWidget(vol, array_to_image(np.ones(arr(vol).shape, np.uint8), reference=vol), label=1,
+                      canvas_px=200, **kw)
+
+
+def test_scissors_cut_along_a_mouse_outline_through_all_slices():
+    w = _ones_widget(tool="scissors")
+    try:
+        # an outline over rows (j) 10..18 and columns (i) 12..20: 9 x 9 voxel centres in every slice
+        send(w, "button_press", 10.0, 12.0)
+        for row, col in [(10.0, 16.0), (10.0, 20.0), (14.0, 20.0), (18.0, 20.0), (18.0, 16.0)]:
+            send(w, "motion_notify", row, col)
+        send(w, "button_release", 18.0, 12.0, buttons=0)
+        labels = arr(w.result)
+        assert int(labels.sum()) == labels.size - 9 * 81 and not labels[:, 10:19, 12:21].any()
+        assert w.log.steps[-1]["op"] == "scissors" and w.label_counts() == {1: labels.size - 9 * 81}
+        assert w.undo() and int(arr(w.result).sum()) == labels.size
+        # a slab of one slice each side of slice 4, filling label 3 outside the outline
+        w.set_params(slab=1, cut="fill", outside=True, label=3)
+        w.scissors_pixels([(10.0, 12.0), (10.0, 20.0), (18.0, 20.0), (18.0, 12.0)])
+        labels = arr(w.result)
+        assert [int((s == 3).sum()) for s in labels] == [0, 0, 0] + [SIZE[0] * SIZE[1] - 81] * 3 + [0, 0, 0]
+        assert w.log.steps[-1]["params"]["slab"] == [3, 5]
+        np.testing.assert_array_equal(arr(w.replay()), labels)
+        with pytest.raises(ParameterError, match="at least 3"):
+            w.scissors_pixels([(1.0, 1.0), (5.0, 5.0)])
+        send(w, "button_press", 3.0, 3.0)  # a click without a drag cuts nothing
+        send(w, "button_release", 3.0, 3.0, buttons=0)
+        np.testing.assert_array_equal(arr(w.result), labels)
+    finally:
+        w.close()
+
+
+def test_islands_by_click_and_buttons():
+    vol = volume()
+    a = np.zeros(arr(vol).shape, np.uint8)
+    a[2:5, 10:14, 12:16] = 1  # 48 voxels
+    a[4, 20, 30] = 1  # 1 voxel
+    a[6:8, 2:4, 2:5] = 1  # 12 voxels
+    a[1, 25, 35] = 2
+    w = EditWidget(vol, array_to_image(a, reference=vol), label=1, canvas_px=200, tool="islands")
+    try:
+        w.set_params(index=4)
+        send(w, "button_press", 20.0, 30.0)  # keep the one voxel clicked
+        send(w, "button_release", 20.0, 30.0, buttons=0)
+        assert w.label_counts() == {1: 1, 2: 1}
+        w.undo()
+        w.set_params(island_click="remove")
+        send(w, "button_press", 11.0, 13.0)  # remove the 48-voxel piece
+        send(w, "button_release", 11.0, 13.0, buttons=0)
+        assert w.label_counts() == {1: 13, 2: 1}
+        w.undo()
+        send(w, "button_press", 0.0, 0.0)  # background: the message, nothing changes
+        assert "background" in control(w, "ctkit-edit-status").value and w.label_counts() == {1: 61, 2: 1}
+        control(w, "ctkit-edit-min-voxels").value = 12
+        control(w, "ctkit-edit-remove-small").click()
+        assert w.label_counts() == {1: 60, 2: 1}
+        control(w, "ctkit-edit-keep-largest").click()
+        assert w.label_counts() == {1: 48, 2: 1}
+        assert [s["op"] for s in w.log.steps] == ["islands", "islands"] and w.log.n_undo == 2
+        np.testing.assert_array_equal(arr(w.replay()), arr(w.result))
+        w.set_params(label=5)
+        control(w, "ctkit-edit-keep-largest").click()
+        assert "not in the label image" in control(w, "ctkit-edit-status").value
+    finally:
+        w.close()
+
+
+def test_3d_view_of_the_label_follows_the_edits(widget):
+    assert "no voxel yet" in control(widget, "ctkit-edit-3d-info").value
+    widget.paint(world(20, 15, 4), radius_mm=3.0)
+    first = widget.surface_png()
+    rgb = pixels(first)
+    assert (rgb.min(axis=2) < 235).mean() > 0.002  # the disc drawn on white
+    assert "triangles" in control(widget, "ctkit-edit-3d-info").value and widget.last_update["triangles"] > 0
+    widget.set_params(brush="ball", radius_mm=4.0)
+    widget.paint(world(20, 15, 4))
+    assert (np.abs(pixels(widget.surface_png()) - rgb).max(axis=2) > 24).mean() > 0.002  # grown in 3-D
+    widget.undo()
+    widget.undo()
+    assert widget.last_update["triangles"] == 0 and "no voxel" in control(widget, "ctkit-edit-3d-info").value
+
+
+def test_bad_tool_parameters_raise(widget):
+    before = widget.get_params()
+    for kwargs, match in [({"tool": "lasso"}, "tool"), ({"hu_range": (1, 2, 3)}, "hu_range"),
+                          ({"hu_range": (float("nan"), 2)}, "hu_range"), ({"cut": "tear"}, "cut"),
+                          ({"slab": -1}, "slab"), ({"island_click": "grab"}, "island_click"),
+                          ({"min_voxels": 0}, "min_voxels"), ({"outside": "yes"}, "outside"),
+                          ({"lasso": 1}, "unknown parameter")]:
+        with pytest.raises(ParameterError, match=match):
+            widget.set_params(**kwargs)
+    assert widget.get_params() == before
