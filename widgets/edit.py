@@ -150,7 +150,7 @@ class EditWidget(EditTools, SliceParams, QuietControls):
     def __init__(self, volume: sitk.Image, labels=None, *, label: int = 1, radius_mm: float = 2.0,
                  mode: str = "paint", brush: str = "disc", plane: str = "axial", index: int | None = None,
                  window="bone", opacity: float = 0.45, canvas_px: int = 480, max_undo: int = 50,
-                 view_px: int = 240, **tool_params):
+                 view_px: int = 200, **tool_params):
         ipw = require_ipywidgets()
         self._geom = geometry(volume)
         if volume.GetNumberOfComponentsPerPixel() != 1:
@@ -248,7 +248,8 @@ class EditWidget(EditTools, SliceParams, QuietControls):
                           seg_tools, self._w_plane, self._w_slice,
                           ipw.HBox([self._w_undo, self._w_redo]), ipw.HBox([self._w_interp, self._w_progress]),
                           self._w_info, self._w_cursor, self._w_status])
-        self.widget = flow([self._canvas.panel, tools, view3d], grow_min="320px")
+        left = ipw.VBox([self._canvas.panel, flow([view3d])], layout=ipw.Layout(flex="0 0 auto"))  # never shrunk
+        self.widget = flow([left, tools], grow_min="320px")
         self.widget.add_class("ctkit-edit")
         self.set_params(label=label, radius_mm=radius_mm, mode=mode, brush=brush, plane=plane, index=index,
                         window=window, opacity=opacity, **tool_params)

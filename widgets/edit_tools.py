@@ -123,7 +123,7 @@ class EditTools:
         self._w_tool = ipw.ToggleButtons(options=TOOLS, value="brush", description="tool",
                                          tooltips=["paint or erase with the brush", "drag an outline: cut through "
                                                    "the slices", "click a piece of the label: keep or remove it"],
-                                         style={"button_width": "74px"})
+                                         style={"button_width": "84px"})
         self._w_tool.add_class("ctkit-edit-tool")
         # the brush's editable HU range
         self._w_range_on = ipw.Checkbox(value=False, description="only HU", indent=False,
@@ -137,7 +137,7 @@ class EditTools:
         # scissors
         self._w_cut = ipw.ToggleButtons(options=SCISSORS_MODES, value="erase", description="cut",
                                         tooltips=["erase what the outline encloses",
-                                                  "fill it with the label"], style={"button_width": "56px"})
+                                                  "fill it with the label"], style={"button_width": "66px"})
         self._w_cut.add_class("ctkit-edit-scissors-mode")
         self._w_outside = ipw.Checkbox(value=False, description="outside", indent=False,
                                        layout=ipw.Layout(width="80px"))
@@ -149,7 +149,7 @@ class EditTools:
         # islands
         self._w_click = ipw.ToggleButtons(options=ISLAND_CLICKS, value="keep", description="click",
                                           tooltips=["keep the piece clicked, remove the label's others",
-                                                    "remove the piece clicked"], style={"button_width": "60px"})
+                                                    "remove the piece clicked"], style={"button_width": "80px"})
         self._w_click.add_class("ctkit-edit-island-click")
         self._w_largest = ipw.Button(description="keep largest", layout=ipw.Layout(width="110px"),
                                      tooltip="keep the label's largest connected piece")
@@ -166,6 +166,7 @@ class EditTools:
         # the 3-D view of the label
         self._scene = Scene(window_size=(view_px, view_px), css_class="ctkit-edit-3d", rotate=False)
         self._scene.on_error = lambda exc: setattr(self._w_status, "value", html.escape(f"3-D view: {exc}"))
+        self._scene.widget.layout.display = "none"  # until the label has a voxel to show
         self._w_3d_info = ipw.HTML()
         self._w_3d_info.add_class("ctkit-edit-3d-info")
         rows = [
@@ -376,6 +377,7 @@ class EditTools:
         else:
             actor.prop.color = colour
         self._scene.update({"label": surf})
+        self._scene.widget.layout.display = None
         t2 = time.perf_counter()
         step = int(surf.field_data["step"][0]) if surf.n_points else 0
         self._w_3d_info.value = (f"label {label} in 3-D: {surf.n_cells:,} triangles"

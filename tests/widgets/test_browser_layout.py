@@ -53,7 +53,7 @@ WIDGETS = {
     "snake": "w_snake = show('snake', widgets.SnakeWidget(ph.image, lower=226, upper=3071, "
              "seeds=[((28.8, 26.4, 20.0), 2.0)]))",
     "grow": "w_grow = show('grow', widgets.GrowWidget(ph.image, labels={1: 'bone'}))",
-    "edit": "w_edit = show('edit', widgets.EditWidget(ph.image, label=1, radius_mm=3.0))",
+    "edit": "w_edit = show('edit', widgets.EditWidget(ph.image, ph.labels, label=1, radius_mm=3.0))",
     "surface": "w_surface = show('surface', widgets.SurfaceWidget(ph.labels, n_iter=10, reduction=50))",
     "mesh": "w_mesh = show('mesh', widgets.MeshWidget(pv.Icosphere(radius=10.0, nsub=2), edge_length=5.0))",
     "material": "block, _ = orient_elements(pv.ImageData(dimensions=(5, 5, 9), spacing=(2, 2, 2), "
