@@ -204,13 +204,13 @@ class MeshWidget(JobWidget, CutView, PipelineParams):
         Which of the two size controls applies.
     edge_length : float, optional
         Ideal edge length in mm; None: the preset's fraction of the bounding
-        box diagonal (shown beside the control; 0 in the control means None).
+        box diagonal (the control's "preset" box ticked, the preset's value shown).
     target_elements : int
         Element count aimed at in ``"target_elements"`` mode (several fTetWild runs).
     quality : {"fast", "default"}
         fTetWild preset (:data:`ctkit.mesh.PRESETS`).
     epsilon : float, optional
-        Envelope in mm; None: the preset's (0 in the control means None).
+        Envelope in mm; None: the preset's (the "preset" box ticked, its value shown).
     engine : {"ftetwild", "gmsh", "auto"}
         Volume mesher (:func:`~ctkit.mesh.tetrahedralize`'s ``engine``): fTetWild
         (any surface), Gmsh (about ten times faster, clean closed surfaces only;
@@ -316,13 +316,13 @@ class MeshWidget(JobWidget, CutView, PipelineParams):
             "size_mode": ipw.ToggleButtons(options=[("edge length", "edge_length"),
                                                     ("target count", "target_elements")],
                                            value="edge_length", description="element size", style=st),
-            "edge_length": ipw.BoundedFloatText(value=0.0, min=0.0, max=1e6, step=0.1, description="edge (mm)",
+            "edge_length": ipw.BoundedFloatText(value=1.0, min=1e-6, max=1e6, step=0.1, description="edge (mm)",
                                                 style=st, layout=ipw.Layout(width="230px")),
             "target_elements": ipw.BoundedIntText(value=30000, min=10, max=100_000_000, step=1000,
                                                   description="elements", style=st, layout=ipw.Layout(width="230px")),
             "quality": ipw.Dropdown(options=list(PRESETS), value="fast", description="preset", style=st,
                                     layout=ipw.Layout(width="230px")),
-            "epsilon": ipw.BoundedFloatText(value=0.0, min=0.0, max=1e6, step=0.05, description="envelope (mm)",
+            "epsilon": ipw.BoundedFloatText(value=0.1, min=1e-6, max=1e6, step=0.05, description="envelope (mm)",
                                             style=st, layout=ipw.Layout(width="230px")),
             "engine": ipw.Dropdown(options=[("fTetWild", "ftetwild"), ("Gmsh", "gmsh"), ("auto", "auto")],
                                    value="ftetwild", description="mesher", style=st, layout=ipw.Layout(width="230px")),
@@ -335,8 +335,12 @@ class MeshWidget(JobWidget, CutView, PipelineParams):
         self._cut = CutControls(prefix="mesh", style=st)
         self._w.update(self._cut.controls)
         self._wire_controls("mesh")
-        self._w_edge_hint = ipw.HTML()
-        self._w_eps_hint = ipw.HTML()
+        # ticked: the preset's value (None), shown greyed in the entry; unticked: the value typed there
+        self._w_preset = {k: classed(ipw.Checkbox(value=True, description="preset", indent=False,
+                                                  layout=ipw.Layout(width="80px")), f"ctkit-mesh-{c}-preset")
+                          for k, c in (("edge_length", "edge-length"), ("epsilon", "epsilon"))}
+        for key, box in self._w_preset.items():
+            box.observe(partial(self._on_preset_box, key), names="value")
         self._w_cancel = classed(ipw.Button(description="Cancel", icon="stop", disabled=True,
                                             layout=ipw.Layout(width="90px")), "ctkit-mesh-cancel")
         self._job_controls(ipw, "mesh", run="Run", run_width="90px", progress_width="200px")
@@ -349,9 +353,9 @@ class MeshWidget(JobWidget, CutView, PipelineParams):
         self._scene = Scene(window_size=view_size, styles=self._styles(), css_class="ctkit-3d-view")
         self._scene.on_error = self._show_error
 
-        size_box = ipw.VBox([self._w["size_mode"], ipw.HBox([self._w["edge_length"], self._w_edge_hint]),
+        size_box = ipw.VBox([self._w["size_mode"], flow([self._w["edge_length"], self._w_preset["edge_length"]]),
                              self._w["target_elements"], self._w["engine"], self._w["quality"],
-                             ipw.HBox([self._w["epsilon"], self._w_eps_hint])])
+                             flow([self._w["epsilon"], self._w_preset["epsilon"]])])
         run_box = flow([self._w_run, self._w_cancel, self._w_progress])
         view_box = ipw.VBox([self._cut.box, self._w["color_by"], self._w["opacity"]])
         controls = ipw.VBox([size_box, run_box, self._w_status, self._w_error, view_box, self._w_legend])
@@ -652,18 +656,26 @@ class MeshWidget(JobWidget, CutView, PipelineParams):
             for key, w in self._w.items():
                 if key in CLIP_KEYS:
                     continue
-                v = p[key]
-                w.value = 0.0 if v is None and key in ("edge_length", "epsilon") else v
+                if key in self._w_preset:  # None: the preset's value, when known, shown in the entry
+                    self._w_preset[key].value = p[key] is None
+                    v = p[key] if p[key] is not None else self._preset_mm(f"{key}_fac")
+                    if v is not None:
+                        w.value = max(v, w.min)
+                    w.layout.visibility = "hidden" if v is None else None  # no surface: no preset value to show
+                else:
+                    w.value = p[key]
             self._cut.show(p, self._display["cutter"] if self._display else None)
         by_edge = p["size_mode"] == "edge_length"
-        self._w["edge_length"].disabled = not by_edge
-        self._w["target_elements"].disabled = by_edge
         fixed_engine = p["engine"] == "gmsh"  # Gmsh has no preset or envelope
+        self._w["target_elements"].disabled = by_edge
         self._w["quality"].disabled = fixed_engine
-        self._w["epsilon"].disabled = fixed_engine
-        edge, eps = self._preset_mm("edge_length_fac"), self._preset_mm("epsilon_fac")
-        self._w_edge_hint.value = "" if edge is None else f"<small>0: preset, {edge:.2g} mm</small>"
-        self._w_eps_hint.value = "" if eps is None else f"<small>0: preset, {eps:.2g} mm</small>"
+        for key, off in (("edge_length", not by_edge), ("epsilon", fixed_engine)):
+            self._w_preset[key].disabled = off
+            self._w[key].disabled = off or p[key] is None
+            mm, fac = self._preset_mm(f"{key}_fac"), getattr(PRESETS[p["quality"]], f"{key}_fac")
+            self._w_preset[key].tooltip = (f"the {p['quality']!r} preset's: " + (
+                f"{mm:.3g} mm" if mm is not None else f"{fac:g} x the surface's bounding box diagonal")
+                + "; untick to type your own value")
 
     def _show_status(self) -> None:
         s = self._state
@@ -799,10 +811,11 @@ class MeshWidget(JobWidget, CutView, PipelineParams):
         self._set_colour_bar(title, actor, fmt="%.2g")
 
     # -- callbacks (any thread) ------------------------------------------------------------------
-    def _control_value(self, key: str, value):
-        if key in ("edge_length", "epsilon") and not value:
-            return None  # 0 in the control: the preset's
-        return value
+    def _on_preset_box(self, key: str, change) -> None:
+        """Ticked: the preset's value (None); unticked: the value in the entry (the preset's, to start from)."""
+        if self._updating:
+            return
+        self._on_control(key, {"new": None if change["new"] else self._w[key].value})
 
     def _repr_mimebundle_(self, **kwargs):
         n = self._result.n_cells if self._result is not None else 0

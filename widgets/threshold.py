@@ -16,8 +16,9 @@ from ctkit.segment import TISSUE_PRESETS, hu_histogram, suggest_threshold, thres
 
 from ._base.canvas import SliceParams
 from ._base.checks import check_downsample
-from ._base.controls import QuietControls
+from ._base.controls import QuietControls, flow
 from ._base.deps import require_ipywidgets
+from ._base.hu import HURange
 from ._base.params import PipelineParams
 from ._base.pictures import mime_bundle, tiles_png
 from ._base.scene import Scene, png_bytes
@@ -156,9 +157,9 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
 
         # controls
         lo_s, hi_s = math.floor(min(self._vmin, -1024.0)), math.ceil(max(self._vmax, 3071.0))
-        self._w_range = ipw.IntRangeSlider(min=lo_s, max=hi_s, value=(lo_s, hi_s), step=1, description="HU range",
-                                           continuous_update=True, layout=ipw.Layout(width="640px"))
-        self._w_range.add_class("ctkit-threshold-range")
+        # the whole-range slider, typed bounds and a fine mode (widgets._base.hu); the slider holds the range
+        self._hu = HURange((lo_s, hi_s), limits=(lo_s, hi_s), description="HU range", css_class="ctkit-threshold-range")
+        self._w_range = self._hu.slider
         self._w_preset = ipw.Dropdown(options=["custom", *TISSUE_PRESETS, _OTSU], value="custom",
                                       description="preset")
         self._w_preset.add_class("ctkit-threshold-preset")
@@ -204,7 +205,7 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
         views = ipw.HBox([self._w_slice_view, self._scene.widget])
         slice_box = ipw.VBox([self._w_plane, self._w_slice])
         apply_box = ipw.HBox([self._w_apply, self._w_progress, self._w_status])
-        self.widget = ipw.VBox([ipw.HBox([self._w_range, self._w_preset]), views,
+        self.widget = ipw.VBox([flow([self._hu.widget, self._w_preset]), views,
                                 ipw.HBox([self._w_hist, ipw.VBox([slice_box, self._w_info])]), apply_box])
         self.widget.add_class("ctkit-threshold")
         self._set(lower=lower, upper=upper, plane=plane, index=index, window=window, opacity=opacity)
@@ -269,9 +270,7 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
             raise ParameterError(f"lower ({lo} HU) is above upper ({hi} HU); swap them")
         view = self._check_slice_params(plane, index, window, opacity)
         with self._lock, self._quiet():
-            self._w_range.min = min(self._w_range.min, lo)
-            self._w_range.max = max(self._w_range.max, hi)
-            self._w_range.value = (lo, hi)
+            self._hu.set((lo, hi))
             self._set_slice_params(*view)
             self._sync_preset()
         self._refresh_2d()

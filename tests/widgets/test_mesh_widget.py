@@ -5,7 +5,7 @@ import pytest
 import pyvista
 
 from ctkit.errors import InputError, MeshingCancelled, ParameterError
-from ctkit.mesh import check_mesh, meshing_info, orient_elements
+from ctkit.mesh import PRESETS, check_mesh, meshing_info, orient_elements
 from widgets.mesh import Cutter, MeshWidget
 
 from ._helpers import changed, control, mime, pixels, round_trip
@@ -60,6 +60,33 @@ def shown():
     w.close()
 
 
+def test_preset_boxes_show_the_presets_values_and_no_magic_zero():
+    """Edge length and envelope: "preset" ticked is None (the preset's value, shown greyed); unticked is the
+    number typed, starting from the preset's."""
+    w = MeshWidget(ball(), view_size=(80, 60))
+    try:
+        box, entry = control(w, "ctkit-mesh-edge-length-preset"), control(w, "ctkit-mesh-edge-length")
+        diag = float(np.linalg.norm(np.subtract(ball().bounds[1::2], ball().bounds[0::2])))
+        fast = PRESETS["fast"].edge_length_fac * diag
+        assert box.value and entry.disabled and entry.value == pytest.approx(fast)
+        assert f"{fast:.3g} mm" in box.tooltip
+        w.set_params(quality="default")  # the entry shows the new preset's value
+        assert entry.value == pytest.approx(PRESETS["default"].edge_length_fac * diag)
+        box.value = False  # unticked: the preset's value becomes the parameter, to edit from
+        assert not entry.disabled and w.get_params()["mesh__edge_length"] == pytest.approx(entry.value)
+        entry.value = 2.5
+        assert w.get_params()["mesh__edge_length"] == 2.5
+        assert w.tetrahedralize_kwargs()["edge_length"] == 2.5
+        box.value = True
+        assert w.get_params()["mesh__edge_length"] is None and w.tetrahedralize_kwargs()["edge_length"] is None
+        w.set_params(edge_length=3.0)  # from code: the box follows
+        assert not box.value and entry.value == 3.0
+        w.set_params(size_mode="target_elements")
+        assert box.disabled and entry.disabled
+    finally:
+        w.close()
+
+
 @pytest.fixture(scope="module")
 def shared():
     w = MeshWidget(mesh=block(), view_size=(80, 60))
@@ -100,8 +127,12 @@ def test_params_round_trip_and_observers():
         w.set_params(engine="auto")
         control(w, "ctkit-mesh-clip-position").value = 0.75  # as the browser sets it
         assert seen[-1]["old"]["clip_position"] == 0.25 and seen[-1]["new"]["clip_position"] == 0.75
-        control(w, "ctkit-mesh-epsilon").value = 0.0  # 0 in the control: the preset's
+        assert not control(w, "ctkit-mesh-epsilon-preset").value and not control(w, "ctkit-mesh-epsilon").disabled
+        control(w, "ctkit-mesh-epsilon-preset").value = True  # ticked: the preset's envelope, shown greyed
         assert w.get_params()["mesh__epsilon"] is None and seen[-1]["old"]["epsilon"] == 0.1
+        diag = float(np.linalg.norm(np.subtract(ball().bounds[1::2], ball().bounds[0::2])))
+        assert control(w, "ctkit-mesh-epsilon").value == pytest.approx(PRESETS["default"].epsilon_fac * diag)
+        assert control(w, "ctkit-mesh-epsilon").disabled
         w.set_params(clip_axis="z")  # no change, no event
         assert len(seen) == 5  # new, engine gmsh, engine auto, clip position, epsilon
         assert round_trip(MeshWidget(ball(), view_size=(80, 60)), w.get_params()) == w.get_params()

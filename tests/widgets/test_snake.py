@@ -305,3 +305,24 @@ def test_static_png_and_no_display(monkeypatch, volume):
         assert pixels(w.png()).shape[1] == 200
     finally:
         w.close()
+
+
+def test_the_speed_window_is_the_shared_hu_range_control(widget, volume):
+    """Slider, typed bounds and fine mode set the snake's lower/upper; a speed given disables them."""
+    slider = control(widget, "ctkit-snake-range")
+    assert slider.value == (500.0, 3000.0) and slider.step == 1
+    control(widget, "ctkit-snake-range-lower").value = 612.0  # typed
+    assert widget.get_params()["segment__lower"] == 612.0 and slider.value == (612.0, 3000.0)
+    control(widget, "ctkit-snake-range-fine").value = True
+    fine = control(widget, "ctkit-snake-range-fine-upper")
+    assert (fine.min, fine.max) == (2900.0, 3071.0)
+    fine.value = 2950.0
+    assert widget.get_params()["segment__upper"] == 2950.0
+    widget.set_params(lower=-5000)  # from code: the slider widens
+    assert slider.min == -5000 and control(widget, "ctkit-snake-range-lower").value == -5000
+    speed = intensity_region(volume, lower=500, upper=3000)
+    given = SnakeWidget(volume, speed=speed, view_size=(80, 80), canvas_px=80)
+    try:
+        assert control(given, "ctkit-snake-range").disabled and control(given, "ctkit-snake-range-upper").disabled
+    finally:
+        given.close()

@@ -283,3 +283,34 @@ def test_scene_keeps_its_plotter_and_turns():
         assert changed(c, scene.png()) < 0.001
     finally:
         scene.close()
+
+
+def test_typed_bounds_and_fine_mode_drive_the_range(widget):
+    """The range's typed entries and fine sliders set it like the slider; refused values say why."""
+    seen = []
+    widget.observe(seen.append)
+    lower, upper = control(widget, "ctkit-threshold-range-lower"), control(widget, "ctkit-threshold-range-upper")
+    lower.value = 1000  # typed, then Enter
+    assert (widget.lower, widget.upper) == (1000, 3071) and seen[-1]["new"] == (1000, 3071)
+    message = control(widget, "ctkit-threshold-range-message")
+    for typed, why in ((5000, "outside -1024..3071 HU"), (900, "below lower (1000 HU)")):
+        upper.value = typed
+        assert upper.value == 3071 and widget.upper == 3071 and why in message.value
+    lower.value = 4000
+    assert lower.value == 1000 and "outside" in message.value
+    widget.set_params(lower=300)  # from code: the entries follow, the message goes
+    assert (lower.value, message.value) == (300, "")
+
+    # fine mode: one slider per bound, 100 HU either side in 1-HU steps, never crossing the other bound
+    control(widget, "ctkit-threshold-range-fine").value = True
+    fine_lo, fine_hi = control(widget, "ctkit-threshold-range-fine-lower"), control(widget, "ctkit-threshold-range-fine-upper")
+    assert (fine_lo.min, fine_lo.max, fine_lo.step, fine_lo.value) == (200, 400, 1, 300)
+    assert (fine_hi.min, fine_hi.max, fine_hi.value) == (2971, 3071, 3071)
+    assert control(widget, "ctkit-threshold-range").layout.display == "none"
+    fine_lo.value = 342
+    assert (widget.lower, lower.value, fine_lo.min) == (342, 342, 200)  # the span stays put while dragged
+    widget.set_params(lower=2000, upper=2050)  # a new range: the fine sliders centre on it
+    assert (fine_lo.min, fine_lo.max, fine_hi.min, fine_hi.max) == (1900, 2050, 2000, 2150)
+    control(widget, "ctkit-threshold-range-fine").value = False
+    assert control(widget, "ctkit-threshold-range").layout.display is None
+    assert [c["new"] for c in seen][-3:] == [(300, 3071), (342, 3071), (2000, 2050)]

@@ -28,6 +28,7 @@ from .._base.checks import (
 )
 from .._base.controls import close_all, flow, widen_to
 from .._base.deps import require_ipywidgets
+from .._base.hu import HURange
 from .._base.jobs import JobWidget
 from .._base.params import PipelineParams
 from .._base.pictures import mime_bundle, tiles_png
@@ -193,12 +194,11 @@ class SnakeWidget(SeedTools, FrameViews, PipelineParams, SliceParams, JobWidget)
         self._w_niter.add_class("ctkit-snake-iterations")
         self._w_every = ipw.BoundedIntText(value=2, min=1, max=1000, description="frame every", style=st)
         self._w_every.add_class("ctkit-snake-every")
-        self._w_lower = ipw.FloatText(value=float(lower), description="lower (HU)", style=st,
-                                      disabled=self._speed_given)
-        self._w_lower.add_class("ctkit-snake-lower")
-        self._w_upper = ipw.FloatText(value=float(upper), description="upper (HU)", style=st,
-                                      disabled=self._speed_given)
-        self._w_upper.add_class("ctkit-snake-upper")
+        # the speed image's HU window: whole-range slider, typed bounds, fine mode (widgets._base.hu)
+        vmin, vmax = float(self._arr.min()), float(self._arr.max())
+        self._hu = HURange((float(lower), float(upper)), limits=(min(vmin, -1024.0), max(vmax, 3071.0)),
+                           description="speed HU", css_class="ctkit-snake-range", integer=False, slider_px=480)
+        self._hu.disabled = self._speed_given
         self._w_seeds = ipw.Select(options=[], rows=4, description="seeds", style=st,
                                    layout=ipw.Layout(width="380px"))
         self._w_seeds.add_class("ctkit-snake-seeds")
@@ -257,8 +257,9 @@ class SnakeWidget(SeedTools, FrameViews, PipelineParams, SliceParams, JobWidget)
         self._scene.on_error = self._show_error
         self._frame_box()
 
-        for w in (self._w_curv, self._w_prop, self._w_niter, self._w_every, self._w_lower, self._w_upper):
+        for w in (self._w_curv, self._w_prop, self._w_niter, self._w_every):
             w.observe(self._on_param, names="value")
+        self._hu.slider.observe(self._on_range, names="value")
         self._w_seeds.observe(self._on_select, names="index")
         for w in (self._w_x, self._w_y, self._w_z, self._w_radius, self._w_label):
             w.observe(self._on_seed_field, names="value")
@@ -272,14 +273,13 @@ class SnakeWidget(SeedTools, FrameViews, PipelineParams, SliceParams, JobWidget)
         self._w_slice.observe(self._on_slice, names="value")
         self._w_speed.observe(lambda _: self._on_slice({}), names="value")
 
-        weights = ipw.VBox([self._w_curv, self._w_prop, self._w_niter, self._w_every, self._w_lower,
-                            self._w_upper])
+        weights = ipw.VBox([self._w_curv, self._w_prop, self._w_niter, self._w_every])
         seed_box = ipw.VBox([self._w_seeds, ipw.HBox([self._w_add, self._w_remove]), self._w_x, self._w_y,
                              self._w_z, self._w_radius, self._w_label, self._w_click])
         run_box = ipw.HBox([self._w_run, self._w_pause, self._w_reset, self._w_progress])
         views = flow([ipw.VBox([self._canvas.panel, self._w_plane, self._w_slice]), self._scene.widget])
         self.widget = ipw.VBox([views, ipw.HBox([self._w_t, self._w_t_info]), run_box, self._w_status,
-                                flow([seed_box, weights], grow_min="310px")])
+                                self._hu.widget, flow([seed_box, weights], grow_min="310px")])
         self.widget.add_class("ctkit-snake")
         seeds = [seed(s) for s in seeds]
         if radius_mm is None:
@@ -449,7 +449,7 @@ class SnakeWidget(SeedTools, FrameViews, PipelineParams, SliceParams, JobWidget)
             self._w_niter.max = max(self._w_niter.max, p["n_iter"])
             self._w_niter.value = p["n_iter"]
             self._w_every.value = p["every"]
-            self._w_lower.value, self._w_upper.value = p["lower"], p["upper"]
+            self._hu.set((p["lower"], p["upper"]))
             if radius_mm is not None:
                 widen_to(self._w_radius, radius_mm)
             if label is not None:
@@ -755,12 +755,22 @@ class SnakeWidget(SeedTools, FrameViews, PipelineParams, SliceParams, JobWidget)
         if self._updating:
             return
         key = {self._w_curv: "curvature_weight", self._w_prop: "propagation_weight", self._w_niter: "n_iter",
-               self._w_every: "every", self._w_lower: "lower", self._w_upper: "upper"}[change["owner"]]
+               self._w_every: "every"}[change["owner"]]
         try:
             self.set_params(**{key: change["new"]})
         except CTKitError as exc:
             with self._quiet():
                 change["owner"].value = change["old"]
+            self._show_error(exc)
+
+    def _on_range(self, change) -> None:
+        if self._updating:
+            return
+        try:
+            self.set_params(lower=change["new"][0], upper=change["new"][1])
+        except CTKitError as exc:
+            with self._quiet():
+                self._hu.set(change["old"])
             self._show_error(exc)
 
     def _on_t(self, change) -> None:
