@@ -157,3 +157,47 @@ def test_threshold_slider_updates_views_in_jupyterlab(lab):
             assert t["background"] > 0.5, "the 3-D view is garbled (rendered off the main thread?)"
         assert report2["threads"][-1] != "MainThread", "the callback did not run on a subshell thread"
         assert report2["jobs"]["dispatched"] > report1["jobs"]["dispatched"]
+
+        # HU per pixel of drag: the whole-range slider, then fine mode; typed bounds and a refused value
+        coarse = _drag_hu(page, ".ctkit-threshold-range .noUi-handle-lower", 40)
+        page.locator(".ctkit-threshold-range-fine").click()
+        page.locator(".ctkit-threshold-range-fine-lower .noUi-handle").wait_for(state="visible", timeout=10_000)
+        fine = _drag_hu(page, ".ctkit-threshold-range-fine-lower .noUi-handle", 40)
+        print(f"HU per pixel of drag: whole-range slider {coarse:.2f} HU/px, fine mode {fine:.2f} HU/px "
+              f"({coarse / fine:.0f}x finer)")
+        assert 0 < fine and fine * 5 < coarse, (coarse, fine)
+        entry = page.locator(".ctkit-threshold-range-lower input")
+        entry.fill("1234")
+        entry.press("Enter")
+        _wait_kernel(page, "print(w.lower)", "1234")
+        entry = page.locator(".ctkit-threshold-range-upper input")
+        entry.fill("9999")
+        entry.press("Enter")
+        page.locator(".ctkit-threshold-range-message", has_text="outside").wait_for(timeout=10_000)
+        assert page.evaluate(KERNEL_EXEC, "print(w.upper)").strip() == "3071"
+
+
+def _wait_kernel(page, code: str, expected: str, timeout: float = 10.0) -> None:
+    end = time.monotonic() + timeout
+    while (out := page.evaluate(KERNEL_EXEC, code).strip()) != expected:
+        assert time.monotonic() < end, f"{code!r} printed {out!r}, not {expected!r}"
+        time.sleep(0.1)
+
+
+def _drag_hu(page, handle: str, dx: int) -> float:
+    """Drag a slider handle ``dx`` pixels to the right; HU the lower bound moved per pixel."""
+    before = int(page.evaluate(KERNEL_EXEC, "print(w.lower)"))
+    box = page.locator(handle).bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(x, y)
+    page.mouse.down()
+    for i in range(1, 11):
+        page.mouse.move(x + dx * i / 10, y)
+        time.sleep(0.02)
+    page.mouse.up()
+    end = time.monotonic() + 10
+    while (after := int(page.evaluate(KERNEL_EXEC, "print(w.lower)"))) == before and time.monotonic() < end:
+        time.sleep(0.1)
+    time.sleep(0.3)
+    after = int(page.evaluate(KERNEL_EXEC, "print(w.lower)"))
+    return (after - before) / dx

@@ -8,9 +8,10 @@ coarse for tuning it. :class:`HURange` puts beside the slider
   the slider's range, or a lower bound above the upper one, is refused with
   a message saying what is allowed, and the entry goes back to the value in
   force);
-- a ``fine`` toggle that swaps the slider for two sliders, one per bound,
-  each spanning :data:`FINE_SPAN` HU either side of its bound in 1-HU steps
-  (about ten times finer per pixel than the whole-range slider).
+- a ``fine`` toggle that swaps the slider for two sliders as wide, one per
+  bound, each spanning :data:`FINE_SPAN` HU either side of its bound in 1-HU
+  steps: about 0.4 HU per pixel of drag instead of about 9 over the whole
+  range (measured in Chromium by ``tests/widgets/test_browser.py``).
 
 The whole-range slider holds the value: every other part sets it, and a
 widget observes it (``control.slider.observe(handler, names="value")``) as it
@@ -84,7 +85,7 @@ class HURange:
     """
 
     def __init__(self, value, *, limits, description: str = "HU range", css_class: str = "ctkit-hu-range",
-                 integer: bool = True, slider_px: int = 560):
+                 integer: bool = True, slider_px: int = 640):
         ipw = require_ipywidgets()
         self.integer = bool(integer)
         self._tls = threading.local()
@@ -108,17 +109,16 @@ class HURange:
                                      layout=ipw.Layout(width="76px"))
         wide = {"description_width": "80px"}
         self.fine_lower = Slider(min=lo, max=hi, value=lower, step=1, description="lower (fine)", style=wide,
-                                 continuous_update=True, layout=ipw.Layout(width="360px"), **fmt)
+                                 continuous_update=True, layout=ipw.Layout(width=f"{int(slider_px)}px"), **fmt)
         self.fine_upper = Slider(min=lo, max=hi, value=upper, step=1, description="upper (fine)", style=wide,
-                                 continuous_update=True, layout=ipw.Layout(width="360px"), **fmt)
+                                 continuous_update=True, layout=ipw.Layout(width=f"{int(slider_px)}px"), **fmt)
         self.message = ipw.HTML()
         self.slider.add_class(css_class)
         for part, suffix in ((self.lower_text, "lower"), (self.upper_text, "upper"), (self.fine, "fine"),
                              (self.fine_lower, "fine-lower"), (self.fine_upper, "fine-upper"),
                              (self.message, "message")):
             part.add_class(f"{css_class}-{suffix}")
-        self._fine_box = ipw.HBox([self.fine_lower, self.fine_upper], layout=ipw.Layout(display="none",
-                                                                                     flex_flow="row wrap"))
+        self._fine_box = ipw.VBox([self.fine_lower, self.fine_upper], layout=ipw.Layout(display="none"))
         self._centre_fine()
 
         self.slider.observe(self._on_slider, names=("value", "min", "max"))
@@ -131,7 +131,7 @@ class HURange:
         from .controls import flow
 
         self.widget = ipw.VBox([flow([self.slider, self._fine_box, self.lower_text, self.upper_text, self.fine]),
-                                self.message])
+                                self.message], layout=ipw.Layout(max_width="100%"))  # wraps in a narrow row
 
     # -- value --------------------------------------------------------------------------------
     @property
