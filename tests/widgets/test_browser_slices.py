@@ -9,6 +9,7 @@ checks what each action did (slice, limits, window, crosshair), not times.
 """
 
 import json
+import os
 import statistics
 import time
 
@@ -29,7 +30,7 @@ CELLS = [
 ]
 
 REPORT = ("import json; c = v._canvas; print(json.dumps({'params': v.get_params(), 'panes': c.panes, "
-          "'limits': c.view_limits(), 'crosshair': c.crosshair}))")
+          "'limits': c.view_limits(), 'crosshair': c.crosshair, 'draw_s': c.draw_seconds}))")
 
 # Arm a watcher: the ms from the next `event` on the page to the first frame whose canvas pixels differ.
 ARM = """([sel, event]) => {
@@ -140,8 +141,11 @@ def test_slice_zoom_pan_window_and_crosshair_latencies_in_jupyterlab(lab):  # no
             cross.append(_latency(page, "mousedown", lambda k=k: page.mouse.click(sx - 20 * k, sy - 15 + 20 * k)))
         ms["crosshair (click in a small view)"] = cross
         r = _report(page)
+        kernel_ms = [1000 * t for t in r["draw_s"]]
         assert r["params"]["index"] == r["crosshair"][2] != start + 4
 
     print("\nslice viewer latencies in the browser, event -> new frame (ms, median of the runs):")
     for what, runs in ms.items():
         print(f"  {what}: {statistics.median(runs):.0f} ms  (runs: {', '.join(f'{v:.0f}' for v in runs)})")
+    print(f"  of which the kernel's frame (Agg draw, PNG, send): median {statistics.median(kernel_ms):.0f} ms over "
+          f"{len(kernel_ms)} frames; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")

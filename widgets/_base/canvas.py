@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import io
 import threading
+import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -42,8 +43,12 @@ def canvas_class():
         class _LockedCanvas(backend.Canvas):
             def draw(self):
                 lock = self.__dict__.get("_ctkit_lock")
+                t0 = time.perf_counter()
                 with lock if lock is not None else contextlib.nullcontext():
                     super().draw()
+                times = self.__dict__.setdefault("_ctkit_draw_s", [])  # draw, encode and send, s
+                times.append(time.perf_counter() - t0)
+                del times[:-50]
 
             def get_diff_image(self):
                 """The frame for the browser: the whole figure as PNG at compression level 1.

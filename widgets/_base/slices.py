@@ -352,6 +352,11 @@ class SliceViewer:
         rmm, cmm = self._main.pixel_mm
         return y_mm / rmm, x_mm / cmm
 
+    @property
+    def draw_seconds(self) -> list[float]:
+        """Kernel time of the latest frames (at most 50): Agg drawing, PNG encoding and sending, s each."""
+        return list(self.widget.__dict__.get("_ctkit_draw_s", ()))
+
     # -- zoom, pan, window -------------------------------------------------------------------------
     def view_limits(self, pane: int = 0) -> tuple[tuple[float, float], tuple[float, float]]:
         """(xlim, ylim) of a view in mm (0: the large one; 1, 2: the small ones); flipped axes run backwards."""
