@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from tests.widgets._browser import KERNEL_EXEC, chromium, open_in_lab, write_notebook
+from tests.widgets._browser import KERNEL_EXEC, REPO, chromium, open_in_lab, write_notebook
 from tests.widgets._browser import pixels as _pixels
 from tests.widgets.test_browser import lab  # noqa: F401 - a fixture
 
@@ -24,7 +24,7 @@ pytestmark = pytest.mark.slow
 CELLS = [
     "from ctkit import data\n"
     "from widgets import VolumeViewer\n"
-    "ph = data.sphere(size=(256, 256, 64), spacing=(0.5, 0.5, 1.0), radius_mm=40.0, noise_hu=150.0)\n"
+    "ph = data.vertebra(size=(200, 180, 60), spacing=(0.35, 0.35, 0.8))\n"
     "v = VolumeViewer(ph.image, labels=ph.labels, canvas_px=480)\n"
     "v",
 ]
@@ -80,9 +80,9 @@ def test_slice_zoom_pan_window_and_crosshair_latencies_in_jupyterlab(lab):  # no
         canvas = page.locator(CANVAS).first
         canvas.wait_for(state="visible", timeout=60_000)
         end = time.monotonic() + 30
-        while time.monotonic() < end and (_pixels(canvas).max(axis=2) > 120).mean() < 0.05:
+        while time.monotonic() < end and _pixels(canvas).std() < 10:
             time.sleep(0.1)
-        assert (_pixels(canvas).max(axis=2) > 120).mean() > 0.05, "the slice never showed"
+        assert _pixels(canvas).std() > 10, "the slice never showed"
         box = canvas.bounding_box()
         cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
         page.mouse.click(cx, cy)  # focus the canvas for its keys
@@ -142,6 +142,11 @@ def test_slice_zoom_pan_window_and_crosshair_latencies_in_jupyterlab(lab):  # no
         ms["crosshair (click in a small view)"] = cross
         r = _report(page)
         kernel_ms = [1000 * t for t in r["draw_s"]]
+        if os.environ.get("CTKIT_UPDATE_FIGURES") == "1":  # the README's picture of the three views
+            page.evaluate("() => document.querySelectorAll('.Toastify').forEach((e) => e.remove())")
+            page.mouse.move(wide["x"] + wide["width"] * 0.3, wide["y"] + wide["height"] * 0.45)  # the read-out
+            time.sleep(1.0)
+            page.screenshot(path=str(REPO / "notebooks" / "figures" / "widget_slices.png"))
         assert r["params"]["index"] == r["crosshair"][2] != start + 4
 
     print("\nslice viewer latencies in the browser, event -> new frame (ms, median of the runs):")
