@@ -30,6 +30,7 @@ from ..errors import InputError, ParameterError
 from ._common import (
     PLANE_AXIS,
     ball_mask,
+    bbox,
     check_image,
     check_label_value,
     check_labels,
@@ -266,12 +267,14 @@ def islands(
         if label is not None and under != check_label_value(label):
             raise InputError(f"the voxel at {tuple(c)} mm holds label {under}, not {label}; click on a piece of "
                              f"label {label}")
-        comp, _ = ndimage.label(arr == under, structure=structure)
-        piece = comp == comp[k, j, i]
+        sl = bbox(arr == under)  # components within the label's bounding box only
+        comp, _ = ndimage.label(arr[sl] == under, structure=structure)
+        piece = comp == comp[k - sl[0].start, j - sl[1].start, i - sl[2].start]
+        region = arr[sl]
         if mode == "keep_selected":
-            arr[(comp != 0) & ~piece] = 0
+            region[(comp != 0) & ~piece] = 0
         else:
-            arr[piece] = 0
+            region[piece] = 0
         return to_label_image(arr, labels, dtype=arr.dtype)
     targets = _present(arr, label)
     if mode == "remove_small":
@@ -280,7 +283,9 @@ def islands(
         else:
             limit = validate.non_negative(min_volume_mm3, "min_volume_mm3", unit="mm3") / g.voxel_volume
     for lab in targets:
-        comp, n = ndimage.label(arr == lab, structure=structure)
+        sl = bbox(arr == lab)  # components within the label's bounding box only
+        region = arr[sl]
+        comp, n = ndimage.label(region == lab, structure=structure)
         if n == 0:
             continue
         sizes = np.bincount(comp.ravel())
@@ -295,7 +300,7 @@ def islands(
             unit = f"{min_voxels} voxels" if min_voxels is not None else f"{min_volume_mm3:g} mm³"
             raise InputError(f"every piece of label {lab} is smaller than {unit} (largest {int(sizes[1:].max())} "
                              "voxels): it would vanish; give a smaller size")
-        arr[drop[comp]] = 0
+        region[drop[comp]] = 0
     return to_label_image(arr, labels, dtype=arr.dtype)
 
 
