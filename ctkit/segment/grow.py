@@ -35,7 +35,9 @@ How it works
    is fitted to the middle of each disc between two consecutive seeded bones
    of the chain and continued through the posterior elements and sideways
    (:mod:`ctkit.segment.intervertebral`: the facet joints lie behind their
-   disc, at about its level); the bone of the two labels on that plane beyond
+   disc, at about its level, the upper vertebra's inferior processes reaching
+   down past it: beyond the disc the plane is lowered by ``facet_offset_mm``);
+   the bone of the two labels on that plane beyond
    the disc costs as much as a clear joint space (at a chain's end with a
    background seed beyond it, the background's bone on the plane too: it
    continues the chain past that end), and the competition runs once more.
@@ -300,6 +302,7 @@ def grow_from_seeds(
     auto_background: bool = True,
     work_spacing_mm: float = 2.0,
     facet_cut: bool = True,
+    facet_offset_mm: float = 3.0,
     progress: Callable[[float, str], object] | None = None,
     return_report: bool = False,
 ):
@@ -350,6 +353,12 @@ def grow_from_seeds(
         Continue the plane of each disc between consecutive seeded bones
         through their posterior elements as a joint (see the notes): the
         facet joints, which 2-3 mm voxels do not resolve, are cut there.
+    facet_offset_mm : float
+        Beyond its disc the cut lies this far (mm) below the disc's plane,
+        towards the lower bone: a vertebra's inferior articular processes
+        and laminae reach down behind the superior articular processes of
+        the one below, past its disc (default 3 mm, see the module notes;
+        0 continues the disc's plane itself).
     progress : callable, optional
         ``progress(fraction, message)``; returning ``False`` stops with
         :class:`ctkit.errors.Cancelled`.
@@ -409,6 +418,7 @@ def grow_from_seeds(
     jhu = validate.finite(joint_hu, "joint_hu", unit="HU")
     reach = validate.positive(reach_mm, "reach_mm", unit="mm")
     work = validate.positive(work_spacing_mm, "work_spacing_mm", unit="mm")
+    facet_drop = validate.finite(facet_offset_mm, "facet_offset_mm", unit="mm")
     seeds = check_seeds(seeds, g, allow_background=True, allow_empty=initial is not None)
 
     def report_progress(fraction: float, message: str) -> None:
@@ -586,7 +596,7 @@ def grow_from_seeds(
         # the plane is a joint: as costly as a clear joint space (sheetness 200 HU above joint_hu)
         barrier = 1.0 + weight * 200.0 / _JOINT_SCALE_HU
         if planes and plane_barrier(nodes, bone.shape, h, node_label, node_cost, planes, barrier_cost=barrier,
-                                    background_ends=bg_ends):
+                                    background_ends=bg_ends, offset_mm=facet_drop):
             _dist, node_label = geodesic_labels(nodes, bone.shape, h, src_flat, src_lab, node_cost=node_cost)
             del _dist
             node_label[node_label < 0] = 0

@@ -14,7 +14,18 @@ about the disc's level (the superior articular processes of the lower
 vertebra and the inferior ones of the upper vertebra overlap there by less
 than a centimetre). So the plane fitted to the cut the competition found in
 the disc, continued backwards and sideways beyond the disc, separates the two
-vertebrae's posterior elements to within that overlap. :func:`disc_planes`
+vertebrae's posterior elements to within that overlap. The overlap is not
+centred on the disc's plane: the superior articular processes of the lower
+vertebra rise to about the disc's level, while the inferior articular
+processes (and the laminae) of the upper one reach down behind them past
+the disc, to about the lower vertebra's pedicles. The middle of the overlap
+(where the cut belongs) therefore lies some millimetres below the disc's
+plane; :func:`plane_barrier` takes that drop as ``offset_mm`` (on the
+development CT of :func:`ctkit.data.lumbar_ct`, 3 mm voxels, a drop of
+1.5, 3 and 4.5 mm moves L5's mean surface distance from 1.56 to 1.43, 1.30
+and 1.28 mm, L4's from 0.86 to 0.75, 0.72 and 0.73 mm; at 3 mm, the default
+of :func:`ctkit.segment.grow_from_seeds`, L3, L2, L1 and T12 move by 0.03 mm
+at most). :func:`disc_planes`
 fits the planes; :func:`plane_barrier` makes the bone on each plane outside
 its disc as costly to cross as the disc itself, and a second competition then
 runs with those costs.
@@ -162,7 +173,8 @@ def disc_planes(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray, c
 
 
 def plane_barrier(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray, node_cost: np.ndarray,
-                  planes, *, barrier_cost: float, background_ends=frozenset(), reach: float = 2.0) -> int:
+                  planes, *, barrier_cost: float, background_ends=frozenset(), reach: float = 2.0,
+                  offset_mm: float = 0.0) -> int:
     """Raise ``node_cost`` on each plane beyond its disc to the disc's own cost; returns the voxels raised.
 
     The voxels raised are those of the plane's two labels (``node_label``, a
@@ -175,6 +187,9 @@ def plane_barrier(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray,
     seed beyond it, e.g. the next bone of a spine), the background's voxels
     (label 0) on it are raised as well: that background continues the chain
     beyond its end and is cut from the end's neighbour by the same plane.
+    With ``offset_mm`` the voxels raised beyond the disc are those on the
+    plane moved by ``offset_mm`` (mm) towards ``lower`` (against the normal):
+    the facet joints' overlap lies below the disc (see the module notes).
     """
     h = np.asarray(spacing_zyx, float)
     coords = (np.stack(np.unravel_index(nodes, tuple(shape)), axis=1) * h[None, :]).astype(np.float32)
@@ -184,17 +199,22 @@ def plane_barrier(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray,
         mine = (node_label == pl.lower) | (node_label == pl.upper)
         if pl.lower in background_ends or pl.upper in background_ends:
             mine |= node_label == 0  # the background beyond the chain's end: the plane holds it too
-        band = np.flatnonzero(mine & (np.abs(off) <= 0.5 * float(np.abs(pl.normal) @ h)))
+        half_step = 0.5 * float(np.abs(pl.normal) @ h)
+        band = np.flatnonzero(mine & (np.abs(off) <= half_step))
+        # beyond the disc the barrier lies offset_mm below the plane (towards the lower bone)
+        outer = band if offset_mm == 0 else np.flatnonzero(mine & (np.abs(off + np.float32(offset_mm)) <= half_step))
         del mine
-        if band.size == 0:
+        if band.size == 0 and outer.size == 0:
             continue
-        d = coords[band] - pl.point[None, :].astype(np.float32)
-        r = np.linalg.norm(d - off[band, None] * pl.normal[None, :].astype(np.float32), axis=1)
-        del d, off
+        normal32 = pl.normal[None, :].astype(np.float32)
+        point32 = pl.point[None, :].astype(np.float32)
+        r = np.linalg.norm(coords[band] - point32 - off[band, None] * normal32, axis=1)
+        r_out = r if offset_mm == 0 else np.linalg.norm(coords[outer] - point32 - off[outer, None] * normal32, axis=1)
+        del off
         inside = band[r <= pl.radius_mm]
         disc_cost = float(np.median(node_cost[inside])) if inside.size else 1.0
         target = max(disc_cost, barrier_cost)
-        out = band[(r > pl.radius_mm + float(h.max())) & (r < reach * pl.radius_mm + 50.0)]
+        out = outer[(r_out > pl.radius_mm + float(h.max())) & (r_out < reach * pl.radius_mm + 50.0)]
         node_cost[out] = np.maximum(node_cost[out], target)
         raised += int(out.size)
     return raised

@@ -240,32 +240,44 @@ def test_geodesic_labels_is_dijkstra_on_the_26_neighbour_graph():
     assert np.allclose(near[ref <= 5.0], ref[ref <= 5.0]) and not np.isfinite(near[ref > 12.0]).any()
 
 
-def _facet_phantom():
+def _facet_phantom(contact_z: int = 14):
     """Two 'vertebrae' along z with a disc (50 HU) between the bodies and touching articular processes behind.
 
-    The lower vertebra's superior processes rise to the disc's middle plane (z = 14), the upper one's inferior
-    processes come down to it: bone against bone, no gap to see.
+    The lower vertebra's superior processes rise to ``contact_z``, the upper one's inferior processes come
+    down to it: bone against bone, no gap to see. The disc's middle plane is z = 14.
     """
     a = np.full((30, 26, 20), -100, np.int16)  # z, y (0 posterior), x
     a[2:12, 10:22, 4:16] = 400
     a[16:26, 10:22, 4:16] = 400
     a[12:16, 10:22, 4:16] = 50
-    a[9:12, 4:10, 6:14] = 400  # pedicles of the lower vertebra, at the top of its body
+    a[contact_z - 5:contact_z - 2, 4:10, 6:14] = 400  # pedicles of the lower vertebra
     a[23:26, 4:10, 6:14] = 400  # and of the upper one
-    a[9:14, 4:7, 6:14] = 400  # superior articular processes of the lower vertebra
-    a[14:23, 4:7, 6:14] = 400  # inferior articular processes of the upper vertebra
+    a[contact_z - 5:contact_z, 4:7, 6:14] = 400  # superior articular processes of the lower vertebra
+    a[contact_z:23, 4:7, 6:14] = 400  # inferior articular processes of the upper vertebra
     return array_to_image(a)
 
 
 def test_facet_contact_is_cut_along_the_disc_plane():
     seeds = [Sphere((10.0, 16.0, 7.0), 2.0, 1), Sphere((10.0, 16.0, 21.0), 2.0, 2)]
-    kw = dict(work_spacing_mm=1.0, auto_background=False)
+    kw = dict(work_spacing_mm=1.0, auto_background=False, facet_offset_mm=0.0)
     lab = sitk.GetArrayFromImage(grow_from_seeds(_facet_phantom(), seeds, **kw))
     assert (lab[9:14, 4:7, 6:14] == 1).all() and (lab[14:23, 4:7, 6:14] == 2).all()
     assert (lab[2:12, 10:22, 4:16] == 1).all() and (lab[16:26, 10:22, 4:16] == 2).all()
     # without the plane the lower vertebra takes the bottom of the upper one's processes (a shorter path)
     lab0 = sitk.GetArrayFromImage(grow_from_seeds(_facet_phantom(), seeds, facet_cut=False, **kw))
     assert (lab0[14:17, 4:7, 6:14] == 1).any()
+
+
+def test_facet_contact_below_the_disc_is_cut_at_the_offset():
+    # the upper vertebra's inferior processes reach 3 mm below the disc's middle plane (as in a lumbar spine)
+    seeds = [Sphere((10.0, 16.0, 7.0), 2.0, 1), Sphere((10.0, 16.0, 21.0), 2.0, 2)]
+    kw = dict(work_spacing_mm=1.0, auto_background=False)
+    lab = sitk.GetArrayFromImage(grow_from_seeds(_facet_phantom(11), seeds, **kw))  # default offset 3 mm
+    assert (lab[6:11, 4:7, 6:14] == 1).all() and (lab[11:23, 4:7, 6:14] == 2).all()
+    assert (lab[2:12, 10:22, 4:16] == 1).all() and (lab[16:26, 10:22, 4:16] == 2).all()
+    # the disc's plane itself gives the upper one's process tips below it to the lower vertebra
+    lab0 = sitk.GetArrayFromImage(grow_from_seeds(_facet_phantom(11), seeds, facet_offset_mm=0.0, **kw))
+    assert (lab0[11:14, 4:7, 6:14] == 1).any()
 
 
 def test_plane_barrier_raises_the_planes_bone_beyond_the_disc_and_the_background_at_a_chain_end():
