@@ -175,7 +175,7 @@ class SliceViewer:
         self._limits: dict = {}  # plane -> (xlim, ylim) as zoomed and panned
         self._gesture = None
         self._hovering_main = False
-        self._in_event = False
+        self._events = threading.local()  # ``busy``: this thread handles a browser event
         self._drawn_at = 0.0
         self.draws = 0
         self.crosshair = None
@@ -239,7 +239,7 @@ class SliceViewer:
             self._hu_range = (float(volume.min()), float(volume.max()))
         self.crosshair = tuple(int(n) // 2 for n in geom.size)
         if plane is not None:
-            plane.observe(lambda ch: self._w_readout.__setattr__("value", ""), names="value")
+            plane.observe(self._clear_readout, names="value")
 
     @property
     def panes(self) -> int:
@@ -324,7 +324,7 @@ class SliceViewer:
         last frame is younger than :data:`_MIN_FRAME_S` (a fast drag), the
         browser is asked to fetch one (nothing happens without a browser).
         """
-        if self._in_event and time.perf_counter() - self._drawn_at > _MIN_FRAME_S:
+        if getattr(self._events, "busy", False) and time.perf_counter() - self._drawn_at > _MIN_FRAME_S:
             self.widget.draw()
             self._drawn_at = time.perf_counter()
         else:
@@ -440,11 +440,11 @@ class SliceViewer:
 
         @functools.wraps(handler)
         def run(event):
-            self._in_event = True
+            self._events.busy = True
             try:
                 handler(event)
             finally:
-                self._in_event = False
+                self._events.busy = False
 
         return run
 
@@ -548,6 +548,10 @@ class SliceViewer:
         value = "" if hu is None else f": <b>{hu:.0f} HU</b>"
         self._w_readout.value = (f"{p.plane} &middot; voxel ({i}, {j}, {k}) &middot; "
                                  f"({x:.1f}, {y:.1f}, {z:.1f}) mm{value}")
+
+    def _clear_readout(self, change=None) -> None:
+        self.readout = None
+        self._w_readout.value = ""
 
     def _emit(self, kind, rc, event) -> None:
         row, col = (None, None) if rc is None else rc
