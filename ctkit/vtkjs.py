@@ -10,6 +10,17 @@ needs no server and loads nothing from the network (it carries a
 Content-Security-Policy that forbids it). :mod:`ctkit.report` (its
 :func:`~ctkit.report.scene`) and the widgets' rotatable view both use it.
 
+A browser without a GPU draws WebGL in software (SwiftShader): there the
+draw time grows with the triangles shown. So the document shows *display
+copies*: every actor whose mesh is a volume mesh shows its outer surface,
+and when the scene holds more than ``max_triangles`` triangles
+(:data:`DISPLAY_TRIANGLES`, 100,000) the big meshes are shown as decimated
+copies (:func:`display_copy`), sharing the budget so that small meshes
+(markers, seeds) stay whole. The render window's own meshes are put back
+after the export: the picture and every computation keep full resolution.
+:class:`DisplayCopies` keeps the copies between exports (a mesh that did not
+change is not decimated again) and says how many triangles the view shows.
+
 trame-vtk is optional (``pip install 'ctkit-fe[widgets]'``); it is imported
 on first use. trame parses ``sys.argv`` when some of its modules are imported
 or a server starts, and exits on options it cannot read (pytest's, for one):
@@ -29,7 +40,10 @@ import zipfile
 
 from .errors import MissingDependencyError
 
-__all__ = ["vtkjs_document", "require_vtkjs", "bare_argv"]
+__all__ = ["DISPLAY_TRIANGLES", "DisplayCopies", "bare_argv", "display_copy", "require_vtkjs", "vtkjs_document"]
+
+#: Triangles an offline vtk.js document shows at most (software WebGL draws ~100k in a few tens of ms).
+DISPLAY_TRIANGLES = 100_000
 
 #: What to install for the offline vtk.js view.
 NEEDS_TRAME_VTK = "the offline vtk.js view needs trame-vtk: pip install 'ctkit-fe[widgets]'"
@@ -70,6 +84,7 @@ _CAMERA_JS = """<script>
       store[KEY] = {sig: SIG, position: cam.getPosition(), focalPoint: cam.getFocalPoint(), viewUp: cam.getViewUp()};
     });
     document.body.dataset.ctkitCamera = saved && saved.sig === SIG ? "kept" : "kernel";
+    document.body.dataset.ctkitReadyMs = Math.round(performance.now());  // from the document's start
   }
   hook();
 })();
@@ -134,7 +149,199 @@ def _drop_hidden(node: dict) -> None:
         _drop_hidden(d)
 
 
-def vtkjs_document(render_window, *, key: str = "", title: str = "3-D view") -> str:
+def _surface(mesh):
+    """The triangles a mesh shows: itself (a triangulated PolyData) or its outer surface."""
+    import pyvista as pv
+
+    mesh = pv.wrap(mesh)
+    if not isinstance(mesh, pv.PolyData):
+        mesh = mesh.extract_surface(algorithm=None, pass_pointid=False, pass_cellid=False)  # cell data kept
+    if mesh.n_cells and not mesh.is_all_triangles:
+        mesh = mesh.triangulate()
+    return mesh
+
+
+def display_copy(mesh, *, max_triangles: int = DISPLAY_TRIANGLES):
+    """A copy of ``mesh`` to show in a browser: its triangulated surface, decimated to ``max_triangles`` at most.
+
+    Decimation is quadric clustering (``vtkQuadricClustering``: one linear
+    pass, about 1 s per million triangles here), with a grid sized from the
+    surface's area so that one pass usually suffices. Cell data follow their
+    cells; point data are taken from the nearest point of the full mesh.
+    Volume meshes (``UnstructuredGrid``) become their outer surface.
+
+    Parameters
+    ----------
+    mesh : pyvista.DataSet
+        Surface or volume mesh, world mm.
+    max_triangles : int
+        Triangles the copy has at most (>= 100).
+
+    Returns
+    -------
+    pyvista.PolyData
+        ``mesh`` itself when it is a triangle surface within the budget, else a new surface.
+
+    Examples
+    --------
+    >>> import pyvista as pv
+    >>> ball = pv.Sphere(radius=10.0, theta_resolution=200, phi_resolution=200)
+    >>> ball.n_cells > 50_000
+    True
+    >>> small = display_copy(ball, max_triangles=20_000)
+    >>> 10_000 < small.n_cells <= 20_000
+    True
+    """
+    import numpy as np
+    import pyvista as pv
+    from vtkmodules.vtkFiltersCore import vtkQuadricClustering
+
+    if int(max_triangles) < 100:
+        from .errors import ParameterError
+
+        raise ParameterError(f"max_triangles must be at least 100, got {max_triangles!r}")
+    surf = _surface(mesh)
+    if surf.n_cells <= max_triangles:
+        return surf
+    b = np.asarray(surf.bounds, float)
+    ext = np.maximum(b[1::2] - b[0::2], 1e-9)
+    area = float(surf.area)
+    # about 2.6 triangles per grid cell of side h the surface passes through (measured on spheres, bones)
+    h = np.sqrt(2.6 * area / max_triangles) if area > 0 else float(ext.max()) / 100.0
+    out = surf
+    for _ in range(6):
+        f = vtkQuadricClustering()
+        f.SetInputData(surf)
+        f.SetAutoAdjustNumberOfDivisions(False)
+        f.SetNumberOfDivisions(*(max(1, int(np.ceil(e / h))) for e in ext))
+        f.SetCopyCellData(True)
+        f.Update()
+        out = pv.wrap(f.GetOutput())
+        if out.n_cells <= max_triangles:
+            break
+        h *= float(np.sqrt(out.n_cells / max_triangles)) * 1.03
+    if surf.point_data and out.n_points:
+        from scipy.spatial import cKDTree
+
+        nearest = cKDTree(surf.points).query(out.points)[1]
+        for name in surf.point_data.keys():
+            out.point_data[name] = surf.point_data[name][nearest]
+        active = surf.point_data.active_scalars_name
+        if active is not None:
+            out.point_data.active_scalars_name = active
+    active = surf.cell_data.active_scalars_name
+    if active is not None and active in out.cell_data:
+        out.cell_data.active_scalars_name = active
+    return out
+
+
+def _budgets(counts: dict, budget: int) -> dict:
+    """Share ``budget`` triangles: meshes below their fair share stay whole, the big ones split the rest."""
+    out, left, remaining = {}, len(counts), int(budget)
+    for k, n in sorted(counts.items(), key=lambda kv: kv[1]):
+        fair = max(remaining // max(left, 1), 100)
+        out[k] = min(n, fair)
+        remaining -= out[k]
+        left -= 1
+    return out
+
+
+class DisplayCopies:
+    """The meshes an offline vtk.js document shows in place of a render window's own, kept between exports.
+
+    Parameters
+    ----------
+    max_triangles : int or None
+        Triangles the whole scene shows at most; None: every mesh whole
+        (volume meshes still as their surface).
+
+    Attributes
+    ----------
+    shown, full : int
+        Triangles of the visible meshes in the last export: as shown, and at
+        full resolution (their surfaces).
+    seconds : float
+        Time the last export spent making copies (0 when all were kept).
+
+    Examples
+    --------
+    >>> import pyvista as pv
+    >>> pl = pv.Plotter(off_screen=True, window_size=(80, 60))
+    >>> _ = pl.add_mesh(pv.Sphere(theta_resolution=300, phi_resolution=300))
+    >>> copies = DisplayCopies(max_triangles=20_000)
+    >>> with copies.applied(pl.render_window):
+    ...     pass  # export here
+    >>> copies.decimated, copies.shown <= 20_000 < copies.full
+    (True, True)
+    >>> pl.close()
+    """
+
+    def __init__(self, max_triangles: int | None = DISPLAY_TRIANGLES):
+        self.max_triangles = None if max_triangles is None else int(max_triangles)
+        self._cache: dict = {}  # id(mesh) -> (mtime, surface, {budget: copy})
+        self.shown = self.full = 0
+        self.seconds = 0.0
+
+    @property
+    def decimated(self) -> bool:
+        """Whether the last export showed fewer triangles than the full meshes have."""
+        return self.shown < self.full
+
+    def _visible_mappers(self, render_window):
+        renderers = render_window.GetRenderers()
+        for i in range(renderers.GetNumberOfItems()):
+            props = renderers.GetItemAsObject(i).GetViewProps()
+            for j in range(props.GetNumberOfItems()):
+                actor = props.GetItemAsObject(j)
+                mapper = actor.GetMapper() if hasattr(actor, "GetMapper") else None
+                if actor.GetVisibility() and mapper is not None and mapper.GetInputDataObject(0, 0) is not None:
+                    yield mapper
+
+    @contextlib.contextmanager
+    def applied(self, render_window):
+        """Within the block the visible actors show their display copies; their own meshes come back after."""
+        import time
+
+        t0 = time.perf_counter()
+        mappers = list(self._visible_mappers(render_window))
+        surfaces, keep = {}, {}
+        for m in mappers:
+            mesh = m.GetInputDataObject(0, 0)
+            entry = self._cache.get(id(mesh))
+            if entry is None or entry[0] != mesh.GetMTime() or entry[3] is not mesh:
+                entry = (mesh.GetMTime(), _surface(mesh), {}, mesh)
+            self._cache[id(mesh)] = entry
+            keep[id(mesh)] = entry
+            surfaces[m] = entry
+        self._cache = keep  # meshes no longer shown are forgotten
+        counts = {m: e[1].n_cells for m, e in surfaces.items()}
+        budgets = counts if self.max_triangles is None or sum(counts.values()) <= self.max_triangles             else _budgets(counts, self.max_triangles)
+        originals = []
+        shown = 0
+        for m, (_, surf, copies, mesh) in surfaces.items():
+            n = budgets[m]
+            if n >= surf.n_cells:
+                copy = surf
+            else:
+                copy = copies.get(n)
+                if copy is None:
+                    copies.clear()
+                    copy = copies[n] = display_copy(surf, max_triangles=n)
+            shown += copy.n_cells
+            if copy is not mesh:
+                originals.append((m, mesh))
+                m.SetInputData(copy)
+        self.shown, self.full = shown, sum(counts.values())
+        self.seconds = time.perf_counter() - t0
+        try:
+            yield self
+        finally:
+            for m, mesh in originals:
+                m.SetInputData(mesh)
+
+
+def vtkjs_document(render_window, *, key: str = "", title: str = "3-D view",
+                   max_triangles: int | None = DISPLAY_TRIANGLES, copies: DisplayCopies | None = None) -> str:
     """A VTK render window's scene as one self-contained, offline vtk.js HTML document.
 
     Parameters
@@ -149,6 +356,12 @@ def vtkjs_document(render_window, *, key: str = "", title: str = "3-D view") -> 
         camera has not moved. Empty: no such memory.
     title : str
         The document's title.
+    max_triangles : int or None
+        Triangles the document shows at most (decimated display copies of the
+        big meshes; see :class:`DisplayCopies`); None: every mesh whole.
+    copies : DisplayCopies, optional
+        Display copies kept between exports (its ``max_triangles`` applies);
+        afterwards it tells the triangles shown.
 
     Returns
     -------
@@ -172,6 +385,13 @@ def vtkjs_document(render_window, *, key: str = "", title: str = "3-D view") -> 
     >>> pl.close()
     """
     serializers, write_html = _vtkjs()
+    if copies is None:
+        copies = DisplayCopies(max_triangles)
+    with copies.applied(render_window):
+        return _document(render_window, serializers, write_html, key=key, title=title)
+
+
+def _document(render_window, serializers, write_html, *, key: str, title: str) -> str:
     serializers.initialize_serializers()
     ctx = serializers.SynchronizationContext()
     ctx.set_ignore_last_dependencies(True)  # a whole scene, not a difference to the last one

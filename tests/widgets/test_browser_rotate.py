@@ -35,11 +35,58 @@ CELLS = [
     "    return _export()\n"
     "w._scene.rotate_html = _traced_export\n"
     "w",
+    # a scene over the display budget: 178k triangles (two colours, to see it turn), shown as a decimated copy
+    "import pyvista as pv\n"
+    "from widgets._base.scene import Scene\n"
+    "ball = pv.Sphere(radius=20.0, theta_resolution=300, phi_resolution=300)\n"
+    "ball.cell_data['half'] = (ball.cell_centers().points[:, 0] > 5.0).astype(float)\n"
+    "big = Scene(window_size=(480, 360), css_class='ctkit-big-view',\n"
+    "            styles={'ball': {'scalars': 'half', 'cmap': 'coolwarm', 'show_scalar_bar': False}})\n"
+    "big.update({'ball': ball})\n"
+    "big.widget.add_class('ctkit-big')\n"
+    "big.widget",
 ]
+
+BIG = (".ctkit-big .ctkit-scene-rotate iframe")
+BIG_REPORT = ("import json; c = big.display_copies; print(json.dumps({'shown': c.shown, 'full': c.full, "
+              "'copy_s': c.seconds, 'export_s': big.last_export_s, 'html_bytes': len(big.rotate_view.value), "
+              "'info': big.rotate_info.value, 'kernel_cells': big.actor('ball').mapper.GetInput().GetNumberOfCells()}))")
+
+# In the vtk.js document: the time of every animation frame vtk.js draws while the mouse drags.
+FRAME_HOOK = """() => { const it = window.global.renderWindow.getInteractor();
+  window.ctkitFrames = []; if (!window.ctkitHooked) { it.onAnimation(() => window.ctkitFrames.push(performance.now()));
+  window.ctkitHooked = true; } return true; }"""
+
+
+def _turn(page, selector: str, start, steps: int = 12) -> dict:
+    """Drag across the vtk.js view until it turns (at most 3 drags: under load a drag may not take); the frames."""
+    for attempt in range(1, 4):
+        f = _drag_frames(page, selector, steps)
+        end = time.monotonic() + 10
+        while _changed(start, _pixels(page.locator(selector))) < 0.02 and time.monotonic() < end:
+            time.sleep(0.05)
+        if _changed(start, _pixels(page.locator(selector))) > 0.02:
+            return {**f, "drags": attempt}
+    raise AssertionError(f"the view did not turn under the mouse in 3 drags: {f}")
+
+
+def _drag_frames(page, selector: str, steps: int = 12) -> dict:
+    """Drag across the vtk.js view; the frames drawn meanwhile and the median time between them (ms)."""
+    page.locator(selector).scroll_into_view_if_needed()
+    frame = page.locator(selector).element_handle().content_frame()
+    frame.evaluate(FRAME_HOOK)
+    t0 = time.perf_counter()
+    drag(page, selector, 140, 40, steps=steps)
+    drag_s = time.perf_counter() - t0
+    time.sleep(0.3)
+    stamps = frame.evaluate("() => window.ctkitFrames")
+    gaps = sorted(b - a for a, b in zip(stamps, stamps[1:]))
+    return {"frames": len(stamps), "frame_ms": gaps[len(gaps) // 2] if gaps else float("nan"), "drag_s": drag_s,
+            "ready_ms": float(frame.evaluate("() => document.body.dataset.ctkitReadyMs"))}
 
 REPORT = ("import json; s = w._scene; print(json.dumps({'mode': s.mode, 'exports': s.exports, "
           "'export_s': s.last_export_s, 'threads': export_threads, 'jobs': s._export_runner.stats, "
-          "'html_bytes': len(s.rotate_view.value), 'note': s.note.value}))")
+          "'html_bytes': len(s.rotate_view.value), 'note': s.note.value, 'shown': s.display_copies.shown}))")
 
 FRAME = ".ctkit-scene-rotate iframe"
 
@@ -69,7 +116,7 @@ def test_rotate_the_3d_view_with_the_mouse_offline(lab):  # noqa: F811 - the fix
         # the toggle's callback on the subshell thread: the export is handed to the main thread
         assert page.evaluate(KERNEL_EXEC, SUBSHELL_ROUTING).strip() == "ok"
         t0 = time.perf_counter()
-        page.locator(".ctkit-scene-mode button", has_text="rotate").click()
+        page.locator(".ctkit-surface .ctkit-scene-mode button", has_text="rotate").click()
         start = _wait_drawn(page)
         shown_s = time.perf_counter() - t0
         assert not picture.is_visible()
@@ -79,13 +126,7 @@ def test_rotate_the_3d_view_with_the_mouse_offline(lab):  # noqa: F811 - the fix
         assert report["jobs"]["dispatched"] >= 1, report
 
         # a drag turns the view in the browser (no kernel round trip)
-        drag(page, FRAME, 140, 40)
-        end = time.monotonic() + 10
-        turned = _pixels(page.locator(FRAME))
-        while _changed(start, turned) < 0.02 and time.monotonic() < end:
-            time.sleep(0.05)
-            turned = _pixels(page.locator(FRAME))
-        assert _changed(start, turned) > 0.02, "the view did not turn under the mouse"
+        small = _turn(page, FRAME, start)
         time.sleep(0.2)
         turned = _pixels(page.locator(FRAME))
         assert _frame_flag(page) == "kernel"
@@ -108,7 +149,7 @@ def test_rotate_the_3d_view_with_the_mouse_offline(lab):  # noqa: F811 - the fix
         assert _changed(turned, again) < _changed(start, again), "the turned camera was not kept"
 
         # back to the picture
-        page.locator(".ctkit-scene-mode button", has_text="picture").click()
+        page.locator(".ctkit-surface .ctkit-scene-mode button", has_text="picture").click()
         picture.wait_for(state="visible", timeout=20_000)
         page.wait_for_function(f"() => !document.querySelector({json.dumps(FRAME)})", timeout=20_000)
         final = json.loads(page.evaluate(KERNEL_EXEC, REPORT))
@@ -116,4 +157,26 @@ def test_rotate_the_3d_view_with_the_mouse_offline(lab):  # noqa: F811 - the fix
         print(f"\nrotatable view: toggle -> drawn {shown_s:.2f} s (kernel export {report['export_s']:.2f} s, "
               f"{report['html_bytes'] / 1e6:.2f} MB of HTML); surface change -> re-exported and drawn "
               f"{refollow_s:.2f} s; requests outside 127.0.0.1: {len(outside)}")
+
+        # a scene over the budget: the rotatable view shows a decimated copy and says so; the kernel keeps it whole
+        t2 = time.perf_counter()
+        page.locator(".ctkit-big .ctkit-scene-mode button", has_text="rotate").click()
+        wait_drawn(page, BIG, "decimated view", 60.0)
+        big_shown_s = time.perf_counter() - t2
+        big = json.loads(page.evaluate(KERNEL_EXEC, BIG_REPORT))
+        assert big["full"] == big["kernel_cells"] > 150_000 and 50_000 < big["shown"] <= 100_000, big
+        info = page.locator(".ctkit-big .ctkit-scene-rotate-info")
+        assert info.is_visible() and "decimated copy" in info.inner_text(), big["info"]
+        page.locator(BIG).scroll_into_view_if_needed()
+        before = wait_drawn(page, BIG, "decimated view", 30.0)
+        heavy = _turn(page, BIG, before, steps=4)
+        assert heavy["frames"] >= 2 and small["frames"] >= 2, (small, heavy)
+        for label, what, shown_s, f, n, mb in (
+                ("small scene", f"{report['shown']:,} triangles", shown_s, small, report["shown"], report["html_bytes"] / 1e6),
+                ("big scene", f"{big['full']:,} triangles shown as {big['shown']:,}", big_shown_s, heavy,
+                 big["shown"], big["html_bytes"] / 1e6)):
+            print(f"{label} ({what}): toggle -> drawn {shown_s:.2f} s (document start -> scene ready in the iframe "
+                  f"{f['ready_ms'] / 1000:.2f} s, {mb:.2f} MB); drag: {f['frames']} frames, median "
+                  f"{f['frame_ms']:.0f} ms per frame ({f['drag_s']:.1f} s for the mouse moves; {f['drags']} drag(s) to turn it)")
+        print(f"big scene: decimation {big['copy_s']:.2f} s, kernel export {big['export_s']:.2f} s")
         assert outside == [], f"requests left the machine: {outside[:5]}"

@@ -274,3 +274,57 @@ def test_live_route_follows_the_server_the_page_came_from():
     assert live_route({"JUPYTERHUB_SERVICE_PREFIX": "/user/ada/"}) == "/user/ada/proxy/"
     assert live_route({"VOILA_BASE_URL": "/"}) is None  # a standalone Voila has no proxy route: localhost
     assert live_route({}) == "/proxy/"  # JupyterLab with jupyter-server-proxy (a widgets dependency)
+
+
+def test_big_scenes_show_decimated_copies_and_keep_their_own_meshes():
+    """Over ``max_triangles`` the rotatable view shows decimated copies (the budget shared so that small meshes
+    stay whole, cell and point data kept) and says so; the plotter keeps the full meshes."""
+    big = pyvista.Sphere(radius=10.0, theta_resolution=150, phi_resolution=150)  # 44,400 triangles
+    big["height"] = big.points[:, 2].copy()
+    big.cell_data["part"] = (big.cell_centers().points[:, 0] > 0).astype(float)
+    marker = pyvista.Cube(center=(15.0, 0.0, 0.0)).triangulate()  # 12 triangles
+    s = Scene(window_size=(120, 90), styles={"big": {"scalars": "part"}, "marker": {"color": "red"}},
+              max_triangles=10_000)
+    try:
+        s.update({"big": big, "marker": marker})
+        s.set_mode("rotate")
+        c = s.display_copies
+        assert c.decimated and c.full == big.n_cells + 12 and 9_000 < c.shown <= 10_000
+        assert "decimated copy" in s.rotate_info.value and f"{c.full:,}" in s.rotate_info.value
+        assert s.rotate_info.layout.display is None  # shown under the rotatable view
+        shown = meshes(document(s.rotate_view.value))
+        assert shown[0][0] == marker.n_points  # the marker whole
+        assert 4_000 < shown[1][0] < 6_000 and "part" in shown[1][1]  # the cell data shown kept
+        assert s.actor("big").mapper.GetInput().GetNumberOfCells() == big.n_cells  # the plotter's mesh is whole
+        first = s.display_copies.seconds
+        s._export_job()  # unchanged meshes: the copies are reused
+        assert s.display_copies.seconds < first or s.display_copies.seconds < 0.01
+        s.set_mode("picture")
+        assert s.rotate_info.layout.display == "none"
+    finally:
+        s.close()
+    whole = Scene(window_size=(120, 90), max_triangles=None)
+    try:
+        whole.update({"big": big})
+        whole.set_mode("rotate")
+        assert not whole.display_copies.decimated and whole.rotate_info.value == ""
+    finally:
+        whole.close()
+
+
+def test_display_copy_keeps_within_budget_and_checks_it():
+    from ctkit.errors import ParameterError
+    from ctkit.vtkjs import display_copy
+
+    big = pyvista.Sphere(radius=10.0, theta_resolution=200, phi_resolution=200)
+    big["height"] = big.points[:, 2].copy()
+    big.cell_data["id"] = np.arange(big.n_cells, dtype=float)
+    for budget in (2_000, 30_000):
+        small = display_copy(big, max_triangles=budget)
+        assert 0.6 * budget < small.n_cells <= budget and small.is_all_triangles
+        assert np.allclose(small["height"], small.points[:, 2], atol=1.0)  # from the nearest full point
+        assert small.cell_data["id"].max() < big.n_cells
+        assert np.allclose(small.bounds, big.bounds, atol=0.5)  # the same shape
+    assert display_copy(big, max_triangles=10**6) is big
+    with pytest.raises(ParameterError, match="max_triangles"):
+        display_copy(big, max_triangles=10)

@@ -50,7 +50,11 @@ shown in an ``<iframe srcdoc>`` inside an :class:`ipywidgets.HTML`. It needs
 no server route and loads nothing from the network (the document carries a
 Content-Security-Policy that forbids it), so it works wherever the picture
 does. Volume meshes are shown as their outer surface (with the cut faces of
-a clipped mesh). The document is :func:`ctkit.vtkjs.vtkjs_document` (the one
+a clipped mesh), and a scene of more than ``max_triangles`` triangles (100,000)
+as decimated display copies, which the line under the view says (the
+picture and every result keep the full meshes): software WebGL, what a
+browser without a GPU uses, draws in proportion to the triangles. The document is
+:func:`ctkit.vtkjs.vtkjs_document` (the one
 vtk.js exporter, which :func:`ctkit.report.scene` uses too): the scene is
 serialized with trame-vtk's own serializers and viewer
 (``trame_vtk.modules.vtk.serializers``, ``trame_vtk.tools.vtksz2html``),
@@ -127,7 +131,7 @@ import numpy as np
 
 from ctkit.errors import MissingDependencyError, ParameterError
 from ctkit.render import prefer_egl
-from ctkit.vtkjs import bare_argv, require_vtkjs, vtkjs_document
+from ctkit.vtkjs import DISPLAY_TRIANGLES, DisplayCopies, bare_argv, require_vtkjs, vtkjs_document
 
 from .deps import require_ipywidgets
 
@@ -351,6 +355,9 @@ class Scene:
     rotate_delay : float
         Seconds without a new frame before the rotatable view is exported
         again while the scene changes.
+    max_triangles : int or None
+        Triangles the rotatable view shows at most: bigger scenes are shown
+        as decimated copies (:class:`ctkit.vtkjs.DisplayCopies`); None: whole.
 
     Attributes
     ----------
@@ -368,6 +375,11 @@ class Scene:
     live_view : ipywidgets.Box
         Holds the live trame view (CSS class ``ctkit-scene-live``), made on the
         first switch to ``live`` and kept (hidden) until :meth:`close`.
+    rotate_info : ipywidgets.HTML
+        Under the rotatable view, when it shows decimated copies: how many
+        triangles of how many (CSS class ``ctkit-scene-rotate-info``).
+    display_copies : ctkit.vtkjs.DisplayCopies
+        The display copies of the last export and their triangle counts.
     note : ipywidgets.HTML
         Why the rotatable or live view is not available, or what went wrong (CSS class ``ctkit-scene-note``).
     runner : MainThreadRunner
@@ -409,7 +421,7 @@ class Scene:
 
     def __init__(self, *, window_size=(400, 400), background="white", styles: Mapping[str, dict] | None = None,
                  view_vector=DEFAULT_VIEW, viewup=(0.0, 0.0, 1.0), css_class: str = "ctkit-3d-view",
-                 rotate: bool = True, rotate_delay: float = 0.5):
+                 rotate: bool = True, rotate_delay: float = 0.5, max_triangles: int | None = DISPLAY_TRIANGLES):
         ipw = require_ipywidgets()
         self.window_size = (int(window_size[0]), int(window_size[1]))
         self.background = background
@@ -456,6 +468,9 @@ class Scene:
         self.mode_toggle.observe(self._on_mode, names="value")
         self.rotate_view = ipw.HTML(layout=ipw.Layout(display="none"))
         self.rotate_view.add_class("ctkit-scene-rotate")
+        self.display_copies = DisplayCopies(max_triangles)
+        self.rotate_info = ipw.HTML(layout=ipw.Layout(display="none"))
+        self.rotate_info.add_class("ctkit-scene-rotate-info")
         self.live_view = ipw.Box(layout=ipw.Layout(display="none"))
         self.live_view.add_class("ctkit-scene-live")
         self._live = None  # the trame widget, made on the first switch to "live"
@@ -465,7 +480,8 @@ class Scene:
         self.note.add_class("ctkit-scene-note")
         buttons = [left, right, home] + ([self.mode_toggle] if rotate else [])
         # never shrunk by the row it sits in (a cut toggle, a scrollbar under the view): see controls.flow
-        self.widget = ipw.VBox([self.image, self.rotate_view, self.live_view, ipw.HBox(buttons), self.note],
+        self.widget = ipw.VBox([self.image, self.rotate_view, self.live_view, ipw.HBox(buttons), self.note,
+                                self.rotate_info],
                                layout=ipw.Layout(flex="0 0 auto"))
 
     # -- plotter ---------------------------------------------------------------------------
@@ -623,7 +639,8 @@ class Scene:
         Reads VTK objects: call it on the main thread (:meth:`submit` a job).
         """
         self.plotter.renderer.ResetCameraClippingRange()
-        return vtkjs_document(self.plotter.render_window, key=self._key, title="rotatable 3-D view")
+        return vtkjs_document(self.plotter.render_window, key=self._key, title="rotatable 3-D view",
+                              copies=self.display_copies)
 
     def _on_mode(self, change) -> None:
         mode = change["new"]
@@ -672,6 +689,7 @@ class Scene:
     def _show(self, *, rotatable: bool = False, live: bool = False) -> None:
         self.image.layout.display = "none" if rotatable or live else None
         self.rotate_view.layout.display = None if rotatable else "none"
+        self.rotate_info.layout.display = None if rotatable and self.rotate_info.value else "none"
         self.live_view.layout.display = None if live else "none"
 
     def _live_job(self) -> None:
@@ -744,6 +762,9 @@ class Scene:
             return
         if self.rotate_view.value != frame:
             self.rotate_view.value = frame
+        c = self.display_copies
+        self.rotate_info.value = (f"<small>shown here: a decimated copy, {c.shown:,} of {c.full:,} triangles; the "
+                                  f"picture and the results use the full mesh</small>") if c.decimated else ""
         self._show(rotatable=True)
         self.exports += 1
         self.last_export_s = time.perf_counter() - t0
