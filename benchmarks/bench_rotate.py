@@ -69,7 +69,8 @@ for label, mesh, style in cases:
         t = time.perf_counter(); sc._export_job(); times.append(time.perf_counter() - t)
     doc = sc.rotate_html()
     surf = mesh.extract_surface(algorithm=None) if not isinstance(mesh, pv.PolyData) else mesh
-    label += f" (shown surface {surf.n_cells} triangles, {surf.n_points} points)"
+    label += (f" (surface {surf.n_cells} triangles, {surf.n_points} points; shown in the browser "
+              f"{sc.display_copies.shown} triangles{', a decimated copy' if sc.display_copies.decimated else ''})")
     peer = [pyvista_export(mesh, style) for _ in range(3)]
     peer_s, peer_bytes = statistics.median(p[0] for p in peer), peer[0][1]
     ours = statistics.median(times)
