@@ -297,10 +297,11 @@ def test_big_scenes_show_decimated_copies_and_keep_their_own_meshes():
         assert 4_000 < shown[1][0] < 6_000 and "part" in shown[1][1]  # the cell data shown kept
         assert s.actor("big").mapper.GetInput().GetNumberOfCells() == big.n_cells  # the plotter's mesh is whole
         first = s.display_copies.seconds
-        s._export_job()  # unchanged meshes: the copies are reused
-        assert s.display_copies.seconds < first or s.display_copies.seconds < 0.01
         s.set_mode("picture")
         assert s.rotate_info.layout.display == "none"
+        s.set_mode("rotate")  # exported again; the meshes did not change: the copies are reused
+        assert s.display_copies.shown == c.shown and s.display_copies.seconds < max(first, 0.01)
+        s.set_mode("picture")
     finally:
         s.close()
     whole = Scene(window_size=(120, 90), max_triangles=None)
