@@ -3,6 +3,8 @@ import os
 os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
 # tests measure fTetWild itself: no meshes from the user's mesh cache (tests of the cache turn it on)
 os.environ.setdefault("CTKIT_MESH_CACHE", "0")
+# no B-spline solid in every pipeline run (10-40 s each); tests/test_pipeline_solid.py turns it back on
+os.environ.setdefault("CTKIT_SOLID", "0")
 if not os.environ.get("DISPLAY"):
     # headless: render through EGL rather than trying (and warning about) an X server
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")

@@ -25,8 +25,21 @@ def ball():
     return data.sphere(radius_mm=6.0, size=(24, 24, 24), spacing=(1.0, 1.0, 1.0), hu=1500, background_hu=40)
 
 
+@pytest.fixture(autouse=True)
+def solid_by_default(monkeypatch):
+    """The suite turns the stage off by default (tests/conftest.py); here it is the user's default again."""
+    monkeypatch.delenv("CTKIT_SOLID", raising=False)
+
+
 def test_solid_stage_is_on_exactly_when_the_cad_extra_is_installed(monkeypatch):
     assert default_params()["solid"]["enabled"] is HAVE_CAD
+    for off in ("0", "off", "False"):
+        monkeypatch.setenv("CTKIT_SOLID", off)
+        assert default_params()["solid"]["enabled"] is False
+    monkeypatch.setenv("CTKIT_SOLID", "0")
+    if HAVE_CAD:
+        assert Pipeline(solid__enabled=True).params["solid"]["enabled"] is True  # asked for: on
+    monkeypatch.delenv("CTKIT_SOLID")
     monkeypatch.setattr(params_module, "cad_available", lambda: False)
     assert default_params()["solid"]["enabled"] is False
     with pytest.raises(ParameterError, match=r"solid\.enabled.*\[cad\].*pip install ctkit-fe\[cad\]"):
@@ -49,12 +62,17 @@ def test_solid_parameters_are_fit_nurbs_keywords_with_its_defaults():
         assert name in sig and sig[name].default == spec.default, name
 
 
-def test_a_skipped_solid_stage_says_why(ball):
+def test_a_skipped_solid_stage_says_why(ball, monkeypatch):
     pl = Pipeline(ball.image, solid__enabled=False, **SMALL)
     out = pl.run(until="solid")
     assert "solid" not in out
     info = pl.results["solid"].info
     assert info["status"] == "skipped" and "solid.enabled is false" in info["reason"]
+    if HAVE_CAD:
+        monkeypatch.setenv("CTKIT_SOLID", "0")
+        pl = Pipeline(ball.image, **SMALL)
+        pl.run(until="solid")
+        assert "CTKIT_SOLID" in pl.results["solid"].info["reason"]
 
 
 @needs_cad

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import json
+import os
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -31,6 +32,18 @@ def cad_available() -> bool:
         return all(importlib.util.find_spec(m) is not None for m in ("OCP", "pyinstantmeshes"))
     except (ImportError, ValueError):
         return False
+
+
+def solid_default() -> bool:
+    """The default of ``solid.enabled``: on when the ``[cad]`` extra is installed.
+
+    ``CTKIT_SOLID=0`` (or ``off``/``no``/``false``) makes it off, for machines
+    where the fit's 10-40 s per run are not wanted (the test suite sets it; a
+    run can still ask for the stage with ``solid.enabled = true``).
+    """
+    if os.environ.get("CTKIT_SOLID", "1").strip().lower() in {"0", "off", "no", "false"}:
+        return False
+    return cad_available()
 
 # =========================================================================== parameters
 
@@ -196,7 +209,7 @@ def param_spec(stage: str, name: str) -> Param:
     if stage == "material" and name == "law" and not p.choices:
         p = dataclasses.replace(p, choices=_laws())
     if stage == "solid" and name == "enabled":
-        p = dataclasses.replace(p, default=cad_available())
+        p = dataclasses.replace(p, default=solid_default())
     return p
 
 

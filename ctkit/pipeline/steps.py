@@ -164,10 +164,12 @@ def _step_adjust(ctx, state, p, progress):
 
 def _step_solid(ctx, state, p, progress):
     """The solid model (ctkit.solid.fit_nurbs) of the adjusted surface, measured by solid_report."""
-    from .params import CAD_HINT, cad_available
+    from .params import CAD_HINT, cad_available, solid_default
 
     if not p["enabled"]:
-        why = "solid.enabled is false" + ("" if cad_available() else f" (the [cad] extra is not installed: {CAD_HINT})")
+        why = "solid.enabled is false" + (f" (the [cad] extra is not installed: {CAD_HINT})" if not cad_available() else
+                                          " (CTKIT_SOLID in the environment makes it off by default)"
+                                          if not solid_default() else "")
         return {}, {"status": "skipped", "reason": why}
     from ..solid import fit_nurbs, solid_report
 
