@@ -127,6 +127,12 @@ class VolumeViewer:
         self.set_params(plane=plane, window=window, index=index)
 
     # -- parameters ---------------------------------------------------------------------------
+
+    @property
+    def slice_viewer(self):
+        """The :class:`~widgets._base.slices.SliceViewer` drawing the slices (None without ipympl)."""
+        return self._canvas
+
     def get_params(self) -> dict:
         """Current plane, slice index, window (level, width) and overlay opacity."""
         return {"plane": self._w_plane.value, "index": int(self._w_slice.value),

@@ -8,7 +8,7 @@ from ctkit.convert import array_to_image
 from widgets import VolumeViewer
 from widgets._base import viewgeom as vg
 
-from ._helpers import key, mouse
+from ._helpers import control, key, mouse
 
 CSS = "ctkit-viewer-canvas"
 IDENTITY = (1, 0, 0, 0, 1, 0, 0, 0, 1)
@@ -73,7 +73,7 @@ def viewer():
 
 
 def test_wheel_with_ctrl_zooms_at_the_mouse_middle_drag_pans_reset_restores(viewer):
-    c = viewer._canvas
+    c = viewer.slice_viewer
     full = c.view_limits()
     mouse(viewer, CSS, "scroll", 5, 8, step=1, modifiers=["ctrl"])
     (x0, x1), (y0, y1) = c.view_limits()
@@ -93,7 +93,7 @@ def test_wheel_with_ctrl_zooms_at_the_mouse_middle_drag_pans_reset_restores(view
 
 
 def test_right_drag_sets_the_window_and_presets_too(viewer):
-    c = viewer._canvas
+    c = viewer.slice_viewer
     mouse(viewer, CSS, "button_press", 10, 10, button=2, buttons=2)
     mouse(viewer, CSS, "motion_notify", 10, 20, button=2, buttons=2)
     mouse(viewer, CSS, "button_release", 10, 20, button=2, buttons=0)
@@ -101,32 +101,32 @@ def test_right_drag_sets_the_window_and_presets_too(viewer):
     assert level == 0.0 and width > 2000.0
     c.set_window("full range")
     assert viewer.get_params()["window"] == (0.0, 2000.0)
-    c._w_preset.value = "soft tissue"
+    control(viewer, "ctkit-viewer-window").value = "soft tissue"
     assert viewer.get_params()["window"] == (40.0, 400.0)
 
 
 def test_read_out_and_radiological_letters(viewer):
     viewer.set_params(index=3)
     mouse(viewer, CSS, "motion_notify", 7, 11, buttons=0)
-    r = viewer._canvas.readout
+    r = viewer.slice_viewer.readout
     assert r["ijk"] == (11, 7, 3) and r["HU"] == 777.0 and r["world_mm"] == (5.5, 3.5, 6.0)
-    texts = {t.get_text() for t in viewer._canvas.ax.texts}
+    texts = {t.get_text() for t in viewer.slice_viewer.ax.texts}
     assert texts == {"A", "P", "R", "L"}
 
 
 def test_three_views_follow_the_crosshair(viewer):
-    c = viewer._canvas
+    c = viewer.slice_viewer
     c.set_panes(3)
-    assert [p.plane for p in c._sides] == ["coronal", "sagittal"]
+    assert [p.plane for p in c.views[1:]] == ["coronal", "sagittal"]
     viewer.set_params(index=4)
     assert c.crosshair[2] == 4
     mouse(viewer, CSS, "button_press", 3, 12, button=0, buttons=1)  # in the large axial view
-    assert c.crosshair == (12, 3, 4) and c._sides[1].index == 12 and c._sides[0].index == 3
+    assert c.crosshair == (12, 3, 4) and c.views[2].index == 12 and c.views[1].index == 3
     mouse(viewer, CSS, "button_press", 2, 5, pane=1, button=0, buttons=1)  # coronal: row 2 is k = 9
     assert viewer.get_params()["index"] == 9 and c.crosshair == (5, 3, 9)
-    assert c._sides[1].index == 5
+    assert c.views[2].index == 5
     mouse(viewer, CSS, "scroll", 2, 5, pane=2, step=-1)  # the wheel in the sagittal view steps its slice
-    assert c.crosshair[0] == 4 and c._sides[1].index == 4
+    assert c.crosshair[0] == 4 and c.views[2].index == 4
     assert len(c.png()) > 0
 
 
@@ -136,8 +136,8 @@ def test_keys_step_the_slice_switch_the_plane_and_undo():
     arr = np.zeros((6, 8, 10), np.int16)
     v = VolumeViewer(array_to_image(arr))
     undone = []
-    c: SliceViewer = v._canvas
-    c._undo = lambda: undone.append(1)
+    c: SliceViewer = v.slice_viewer
+    c.on_undo(lambda: undone.append(1))
     key(v, CSS, "ArrowUp")
     assert v.get_params()["index"] == 4
     key(v, CSS, "PageDown")
@@ -153,9 +153,9 @@ def test_keys_step_the_slice_switch_the_plane_and_undo():
 def test_a_volume_stored_feet_first_is_shown_head_up():
     arr = np.zeros((6, 8, 10), np.int16)
     v = VolumeViewer(array_to_image(arr, direction=(1, 0, 0, 0, 1, 0, 0, 0, -1)), plane="coronal")
-    (_, _), (y0, y1) = v._canvas.view_limits()
+    (_, _), (y0, y1) = v.slice_viewer.view_limits()
     assert y0 < y1  # row 0 (the last k slice: the feet) at the bottom of the screen
-    assert {t.get_text(): t.get_position() for t in v._canvas.ax.texts}["S"][1] > 0.9
+    assert {t.get_text(): t.get_position() for t in v.slice_viewer.ax.texts}["S"][1] > 0.9
     v.close()
 
 
@@ -164,12 +164,12 @@ def test_the_edit_widget_paints_in_three_views_and_ctrl_z_undoes():
 
     arr = np.full((8, 16, 16), -1000, np.int16)
     w = EditWidget(array_to_image(arr), label=1, radius_mm=2.0, canvas_px=120)
-    w._canvas.set_panes(3)
+    w.slice_viewer.set_panes(3)
     css = "ctkit-edit-canvas"
     mouse(w, css, "button_press", 8, 8, button=0, buttons=1)
     mouse(w, css, "button_release", 8, 8, button=0, buttons=0)
     assert w.log.n_edits == 1
-    coronal = w._canvas._sides[0].image.get_array()
+    coronal = w.slice_viewer.views[1].image.get_array()
     assert (np.abs(coronal.astype(int) - coronal[0, 0].astype(int)).max(axis=2) > 20).any()  # the paint shows
     key(w, css, "ctrl+z")
     assert w.log.labels is not None and int(sitk_sum(w.log.labels)) == 0
@@ -189,9 +189,9 @@ def test_the_snake_shows_its_speed_image_and_undoes_a_removed_seed():
     arr[:, 6:18, 6:18] = 1500
     w = SnakeWidget(array_to_image(arr), lower=500, upper=3000, seeds=[((12.0, 12.0, 4.0), 2.0)],
                     view_size=(60, 60), canvas_px=120)
-    grey = w._canvas._main.image.get_array().copy()
-    w._w_speed.value = True
-    speed = w._canvas._main.image.get_array()
+    grey = w.slice_viewer.views[0].image.get_array().copy()
+    control(w, "ctkit-snake-speed").value = True
+    speed = w.slice_viewer.views[0].image.get_array()
     assert not np.array_equal(grey, speed)
     assert tuple(speed[1, 1]) == (20, 60, 230)  # -1000 HU: speed -1, blue
     assert tuple(speed[12, 12]) == (255, 255, 255)  # 1500 HU, well inside the range: speed +1, white

@@ -272,6 +272,11 @@ class SliceParams:
     ``_ready`` (False until its constructor has set the parameters).
     """
 
+    @property
+    def slice_viewer(self):
+        """The :class:`~widgets._base.slices.SliceViewer` drawing the slices (None where the widget has none)."""
+        return getattr(self, "_canvas", None)
+
     def _n_slices(self, plane: str) -> int:
         nx, ny, nz = self._geom.size
         return {"axial": nz, "coronal": ny, "sagittal": nx}[plane]

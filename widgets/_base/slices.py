@@ -246,6 +246,15 @@ class SliceViewer:
         """1 or 3 views."""
         return self._panes
 
+    @property
+    def views(self) -> tuple:
+        """The large view and the two small ones (each with ``plane``, ``index``, ``image``, ``ax``)."""
+        return (self._main, *self._sides)
+
+    def on_undo(self, handler: Callable | None) -> None:
+        """Call ``handler()`` on Ctrl+Z (replaces the one given to :meth:`bind`)."""
+        self._undo = handler
+
     def set_panes(self, n: int) -> None:
         """Show one view or three linked views (three need :meth:`bind` with ``render``)."""
         n = 3 if int(n) == 3 and self._render is not None else 1
