@@ -1,6 +1,6 @@
 """Volume meshing of the vertebra phantom: fTetWild presets beside the Gmsh engine, quality, memory, export speed.
 
-Run with ``python benchmarks/bench_mesh.py [--repeats 3] [--skip-50k] [--skip-two] [--engines]``
+Run with ``python benchmarks/bench_mesh.py [--repeats 3] [--skip-50k] [--skip-two] [--engines] [--only-two]``
 (about 15 minutes on 2 cores; ``--engines`` keeps only fTetWild's defaults and fast preset beside
 the Gmsh rows; the Gmsh rows need the ``[gmsh]`` extra).
 Every figure is measured in this one run, on the same input surface: the
@@ -20,8 +20,11 @@ machine is shared, so the load average is printed with the figures.
 The Gmsh engine (``engine="gmsh"``: the surface remeshed at the edge length and
 filled by HXT, Netgen optimisation) runs on the same surface in the same run,
 at 1.0 mm and at fTetWild's default element count. Then both engines mesh the
-two-vertebrae + disc phantom (three conformal parts; facet gap 2 mm, see the
-note printed there) and ``engine="auto"`` is shown on the default phantom.
+two-vertebrae + disc phantom at its default facet gap (three conformal parts
+made by :func:`ctkit.surface.label_surfaces`, the one-voxel background pockets
+between touching labels closed so that they share single interface sheets;
+without that the smoothed C5 and C6 skins cross and ``engine="auto"`` says so
+and takes fTetWild), with each part's volume against its label's.
 
 Then it times the export of a 50k-element two-part mesh with materials to
 each format, and meshes a ~50k-element mesh to report its memory.
@@ -50,8 +53,12 @@ from ctkit.mesh import TET_FACES  # noqa: E402
 from ctkit.mesh.parts import check_part, prepare_parts  # noqa: E402
 from ctkit.mesh import check_conformity  # noqa: E402
 from ctkit.mesh.gmsh_engine import gmsh_version  # noqa: E402
+from ctkit.mesh.gmsh_meshing import choose_engine  # noqa: E402
+from ctkit.surface import crossing_labels  # noqa: E402
 
 TARGET_TRIANGLES = 24_000
+# every run is timed: fTetWild's mesh cache (ctkit.mesh.cache) would hand back an earlier run's mesh
+os.environ["CTKIT_MESH_CACHE"] = "0"
 
 
 def load() -> str:
@@ -126,13 +133,23 @@ def run_case(label, surf, quality, kwargs):
                 dev=max(d1, d2), edge=info["edge_length_mm"], eps=info.get("epsilon_mm", float("nan")), mesh=mesh)
 
 
-def two_vertebrae_parts(facet_gap_mm=None) -> dict:
-    """C5, C6 and disc surfaces sharing their interfaces (marching_cubes_labels, windowed sinc, split)."""
+def two_vertebrae_parts(gap_voxels=1) -> dict:
+    """C5, C6 and disc surfaces sharing their interfaces (ctkit.surface.label_surfaces, windowed sinc 50/0.02)."""
     from ctkit import surface as ctsurf
 
-    two = data.two_vertebrae(facet_gap_mm=facet_gap_mm)
-    sheets = ctsurf.smooth_windowed_sinc(ctsurf.marching_cubes_labels(two.labels), n_iter=50, pass_band=0.02)
-    return {two.names[k]: p for k, p in ctsurf.split_labels(sheets).items()}
+    two = data.two_vertebrae()
+    parts = ctsurf.label_surfaces(two.labels, gap_voxels=gap_voxels, n_iter=50, pass_band=0.02, check=False)
+    return {two.names[k]: p for k, p in parts.items()}
+
+
+def two_vertebrae_truth() -> dict:
+    """Voxel volume (mm^3) of each label of the two-vertebrae phantom."""
+    from ctkit.convert import image_to_array
+
+    two = data.two_vertebrae()
+    a = image_to_array(two.labels)
+    voxel = float(np.prod(two.labels.GetSpacing()))
+    return {two.names[k]: float((a == k).sum() * voxel) for k in sorted(two.names)}
 
 
 def table(rows, base) -> None:
@@ -162,6 +179,45 @@ def export_mesh_50k() -> pv.UnstructuredGrid:
     return mesh
 
 
+def two_section() -> None:
+    """Both engines on the two-vertebrae + disc phantom at its default facet gap."""
+    print("\ntwo vertebrae + disc (three conformal parts, the phantom's default facet gap), both engines, "
+          "same input:")
+    t = time.perf_counter()
+    folded = two_vertebrae_parts(gap_voxels=0)
+    print(f"  without gap closing (surface nets + windowed sinc 50/0.02, {time.perf_counter() - t:.1f} s): "
+          f"crossing label pairs {crossing_labels(folded)}")
+    engine, why = choose_engine("auto", prepare_parts(folded), True)
+    print(f"    engine=\"auto\" would run {engine}: {why[:200]}")
+    t = time.perf_counter()
+    parts = two_vertebrae_parts(gap_voxels=1)
+    print(f"  ctkit.surface.label_surfaces (one-voxel pockets between labels closed, same smoothing, "
+          f"{time.perf_counter() - t:.1f} s incl. its crossing check): "
+          f"{', '.join(f'{k} {v.n_cells} triangles, {v.volume:.0f} mm^3' for k, v in parts.items())}; "
+          f"crossing label pairs {crossing_labels(parts)}")
+    engine, why = choose_engine("auto", prepare_parts(parts), True)
+    print(f"    engine=\"auto\" runs {engine}: {why[:200]}")
+    two_rows = [run_case("two: pytetwild defaults", parts, "default", {}),
+                run_case("two: Gmsh, h 1.0 mm", parts, "gmsh", dict(edge_length=1.0)),
+                run_case("two: Gmsh, h 1.1 mm", parts, "gmsh", dict(edge_length=1.1))]
+    table(two_rows, two_rows[0])
+    truth = two_vertebrae_truth()
+    for r in two_rows:
+        conf = check_conformity(r["mesh"])
+        vol = r["mesh"].compute_cell_sizes(length=False, area=False)["Volume"]
+        part = np.asarray(r["mesh"].cell_data["part"])
+        per = ", ".join(f"{n} {vol[part == i].sum():.0f} mm^3 ({vol[part == i].sum() / truth[n] - 1:+.1%} vs "
+                        f"the label)" for i, n in enumerate(truth))
+        print(f"  {r['label']}: conformal {conf.conformal}; {per}")
+    d = two_rows[0]
+    for g in two_rows[1:]:
+        ok = d["t"] / g["t"] >= 10 and g["n"] >= d["n"] and g["err"] == 0 and g["warn_pct"] <= 0.1
+        print(f"  Gmsh vs fTetWild defaults (two vertebrae + disc, {g['label']}): {d['t'] / g['t']:.1f}x wall, "
+              f"{d['cpu'] / g['cpu']:.1f}x CPU, {g['n']} vs {d['n']} elements, {g['err']} errors, "
+              f"{g['warn_pct']:.3f}% warnings, min dihedral {g['min_dih']:.2f} vs {d['min_dih']:.2f} deg -> "
+              f"{'met' if ok else 'NOT met'} (>= 10x at >= the element count)")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--skip-50k", action="store_true", help="skip the ~50k-element memory run")
@@ -170,9 +226,17 @@ def main(argv=None) -> int:
                     help="only fTetWild's defaults and fast preset beside the Gmsh rows (the engine comparison)")
     ap.add_argument("--repeats", type=int, default=3,
                     help="runs of the defaults and of the fast preset, interleaved (medians reported)")
+    ap.add_argument("--only-two", action="store_true", help="only the two-vertebrae + disc comparison")
     args = ap.parse_args(argv)
 
     print(f"start: {load()}")
+    if args.only_two:
+        if gmsh_version() is None:
+            print("the two-vertebrae comparison needs the [gmsh] extra")
+            return 1
+        two_section()
+        print(f"\nend: {load()}")
+        return 0
     t0 = time.perf_counter()
     surf, how = vertebra_surface()
     print(f"input: vertebra phantom surface, {surf.n_cells} triangles, {surf.n_points} points "
@@ -273,30 +337,7 @@ def main(argv=None) -> int:
                   f"{r['warn_pct']:.3f}% warnings -> {'met' if ok else 'NOT met'} (>= 10x at >= the element count)")
 
     if have_gmsh and not args.skip_two:
-        print("\ntwo vertebrae + disc (three conformal parts), both engines, same input:")
-        print("  with the phantom's default facet gap (half a slice) C5 and C6 touch at their facets in 18 "
-              "separate contact patches; windowed-sinc smoothing collapses the thin pockets of background "
-              "between them and C5's skin passes through C6's there (each part is clean on its own; "
-              "ctkit.mesh.gmsh_engine.check_parts_apart finds the crossings, Gmsh's remeshed surfaces would "
-              "overlap and HXT stop; fTetWild does not mind); engine=\"auto\" on it:")
-        folded = two_vertebrae_parts()
-        t = time.perf_counter()
-        auto = tetrahedralize(folded, engine="auto", quality="fast")
-        ai = meshing_info(auto)
-        print(f"    ran {ai['engine']} in {time.perf_counter() - t:.1f} s, {auto.n_cells} elements: "
-              f"{ai['engine_reason'][:160]}")
-        parts = two_vertebrae_parts(facet_gap_mm=2.0)
-        print(f"  facet gap 2 mm: {', '.join(f'{k} {v.n_cells} triangles' for k, v in parts.items())}")
-        two_rows = [run_case("two: pytetwild defaults", parts, "default", {}),
-                    run_case("two: Gmsh, h 1.0 mm", parts, "gmsh", dict(edge_length=1.0))]
-        table(two_rows, two_rows[0])
-        for r in two_rows:
-            conf = check_conformity(r["mesh"])
-            print(f"  {r['label']}: conformal {conf.conformal}")
-        d, g = two_rows
-        ok = d["t"] / g["t"] >= 10 and g["n"] >= d["n"] and g["err"] == 0 and g["warn_pct"] <= 0.1
-        print(f"  Gmsh vs fTetWild defaults (two vertebrae + disc): {d['t'] / g['t']:.1f}x wall, {g['n']} vs {d['n']} "
-              f"elements, {g['err']} errors, {g['warn_pct']:.3f}% warnings -> {'met' if ok else 'NOT met'}")
+        two_section()
 
     # memory of a ~50k-element mesh
     if not args.skip_50k:

@@ -115,3 +115,53 @@ def test_parts_whose_surfaces_cross_each_other_are_refused_by_gmsh_and_auto_take
     # apart, the same balls are fine
     far = {"a": a, "b": b.translate((4.0, 0.0, 0.0))}
     assert gmsh_meshing.choose_engine("auto", prepare_parts(far), True)[0] == "gmsh"
+
+
+@pytest.fixture(scope="module")
+def pocket_labels():
+    """Two blocks touching over a patch, the rest of their facing sides one voxel (1.25 mm) apart."""
+    a = np.zeros((22, 16, 16), np.uint8)  # z, y, x
+    a[2:10, 2:14, 2:14] = 1
+    a[11:20, 2:14, 2:14] = 2
+    a[10, 2:14, 2:9] = 2  # the contact patch; z = 10, x 9..13 is the pocket
+    return a, array_to_image(a, spacing=(0.5, 0.5, 1.25))
+
+
+def test_label_surfaces_share_the_interface_and_gmsh_meshes_them_conformally(pocket_labels):
+    from ctkit.convert import image_to_array
+    from ctkit.surface import close_label_gaps, crossing_labels, label_surfaces
+
+    a, img = pocket_labels
+    closed = image_to_array(close_label_gaps(img))
+    filled = (closed != a)
+    assert filled.sum() == 12 * 5 and (closed[filled] == 1).all() and filled[10, 2:14, 9:14].all()
+    parts = label_surfaces(img)
+    assert crossing_labels(parts) == {}
+    shared = np.asarray(parts[1].cell_data["neighbour"]) == 2  # C5-C6-like interface: one sheet in both
+    assert shared.any() and (np.asarray(parts[2].cell_data["neighbour"]) == 1).sum() == shared.sum()
+    m = tetrahedralize({"lower": parts[1], "upper": parts[2]}, engine="auto", edge_length=1.0)
+    info = meshing_info(m)
+    assert info["engine"] == "gmsh" and part_names(m) == ["lower", "upper"]
+    assert check_conformity(m).conformal
+    tets, part = _tets(m), np.asarray(m.cell_data["part"])
+    common = np.intersect1d(tets[part == 0], tets[part == 1])
+    # the nodes both parts' tetrahedra use lie on the interface sheet and cover it
+    sheet = parts[1].extract_cells(np.nonzero(shared)[0]).extract_surface(algorithm="dataset_surface")
+    _, near = sheet.find_closest_cell(np.asarray(m.points)[common], return_closest_point=True)
+    assert np.linalg.norm(np.asarray(m.points)[common] - near, axis=1).max() < 0.1
+    assert len(common) > 0.5 * sheet.area / 1.0 ** 2
+    vol = m.compute_cell_sizes(length=False, area=False)["Volume"]
+    voxel = 0.5 * 0.5 * 1.25
+    for k in (0, 1):
+        assert vol[part == k].sum() == pytest.approx((closed == k + 1).sum() * voxel, rel=0.03)
+    assert check_mesh(m).n_errors == 0
+    assert (signed_volumes(np.asarray(m.points), tets) > 0).all()
+
+
+def test_crossing_labels_names_the_pairs_that_cross():
+    from ctkit.surface import crossing_labels
+
+    a = pv.Sphere(radius=5.0, theta_resolution=20, phi_resolution=20)
+    b = pv.Sphere(radius=5.0, center=(8.0, 0.0, 0.0), theta_resolution=20, phi_resolution=20)
+    found = crossing_labels({1: a, 2: b, 3: b.translate((0.0, 20.0, 0.0))})
+    assert list(found) == [(1, 2)] and found[(1, 2)] > 0

@@ -93,7 +93,7 @@ if job["kind"] == "surface":
     # where three surfaces meet (the rim of an interface) small pockets between two parts can hide:
     # finer elements there keep their two sides apart
     rims = [c for _, c in gmsh.model.getEntities(1) if len(gmsh.model.getAdjacencies(1, c)[0]) >= 3] if remesh else []
-    if rims:
+    if rims and float(job["rim_size_fac"]) < 1.0:
         h = float(job["edge_length"])
         dist = gmsh.model.mesh.field.add("Distance")
         gmsh.model.mesh.field.setNumbers(dist, "CurvesList", rims)
@@ -105,6 +105,7 @@ if job["kind"] == "surface":
         gmsh.model.mesh.field.setNumber(thr, "DistMin", 0.5 * h)
         gmsh.model.mesh.field.setNumber(thr, "DistMax", 2.0 * h)
         gmsh.model.mesh.field.setAsBackgroundMesh(thr)
+        background_field = thr
         job["min_size_fac"] = float(job["rim_size_fac"])
 else:
     gmsh.option.setNumber("Geometry.OCCImportLabels", 1)
@@ -138,6 +139,55 @@ for key, value in (("Mesh.MeshSizeMax", h), ("Mesh.MeshSizeMin", h * float(job["
 t1 = time.perf_counter()
 print("CTKIT_PROGRESS 0.15 meshing the surfaces", flush=True)
 gmsh.model.mesh.generate(2)
+
+
+def coinciding():
+    # centres of triangles meshed identically on two surfaces (two sheets meeting at a thin wedge)
+    tris, owner = [], []
+    for _, stag in gmsh.model.getEntities(2):
+        _, _, en = gmsh.model.mesh.getElements(2, stag)
+        if len(en):
+            t = np.asarray(en[0], dtype=np.int64).reshape(-1, 3)
+            tris.append(np.sort(t, axis=1))
+            owner.append(np.full(len(t), stag))
+    if not tris:
+        return np.zeros((0, 3))
+    t = np.concatenate(tris)
+    _, inv, cnt = np.unique(t, axis=0, return_inverse=True, return_counts=True)
+    dup = cnt[inv.ravel()] > 1
+    if not dup.any():
+        return np.zeros((0, 3))
+    ntags, ncoord, _ = gmsh.model.mesh.getNodes()
+    where = np.zeros(int(ntags.max()) + 1, dtype=np.int64)
+    where[ntags.astype(np.int64)] = np.arange(len(ntags))
+    xyz = ncoord.reshape(-1, 3)
+    return xyz[where[t[dup]]].mean(axis=1)
+
+
+# where two surfaces meet at a thin wedge, both can get the same ear triangle at a bend of their common
+# curves (HXT then stops: "Found two overlapping facets"); mesh finer around those places and again
+n_repaired = 0
+if job["kind"] == "surface":
+    for attempt in range(3):
+        spots = coinciding()
+        if not len(spots):
+            break
+        n_repaired += len(spots)
+        h = float(job["edge_length"])
+        fine = h * (0.5 ** (attempt + 1))
+        fields = [gmsh.model.mesh.field.add("Ball") for _ in spots]
+        for f, c in zip(fields, spots):
+            for k, v in (("Radius", 1.5 * h), ("Thickness", h), ("VIn", fine), ("VOut", h),
+                         ("XCenter", c[0]), ("YCenter", c[1]), ("ZCenter", c[2])):
+                gmsh.model.mesh.field.setNumber(f, k, float(v))
+        prev = globals().get("background_field")
+        fmin = gmsh.model.mesh.field.add("Min")
+        gmsh.model.mesh.field.setNumbers(fmin, "FieldsList", fields + ([prev] if prev else []))
+        gmsh.model.mesh.field.setAsBackgroundMesh(fmin)
+        background_field = fmin
+        gmsh.option.setNumber("Mesh.MeshSizeMin", min(fine, gmsh.option.getNumber("Mesh.MeshSizeMin")))
+        gmsh.model.mesh.clear()
+        gmsh.model.mesh.generate(2)
 t2 = time.perf_counter()
 print("CTKIT_PROGRESS 0.45 meshing the volumes (HXT) and optimising", flush=True)
 gmsh.model.mesh.generate(3)
@@ -161,7 +211,7 @@ import resource
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 print("CTKIT_DONE " + json.dumps({"version": version, "names": names, "seconds": time.perf_counter() - t0,
                                   "cpu_seconds": time.process_time(), "peak_memory_mb": peak,
-                                  "geometry_seconds": t1 - t0, "surface_seconds": t2 - t1,
+                                  "geometry_seconds": t1 - t0, "surface_seconds": t2 - t1, "n_repaired": n_repaired,
                                   "volume_seconds": t3 - t2}), flush=True)
 """
 
@@ -291,7 +341,7 @@ def mesh_surfaces_gmsh(parts: list[Part], *, edge_length: float, num_threads: in
         inp, outp = os.path.join(tmp, "input.npz"), os.path.join(tmp, "output.npz")
         np.savez(inp, points=points, faces=faces, group=group, group_parts=kinds)
         job = dict(kind="surface", input=inp, output=outp, tmp=tmp, names=[p.name for p in parts],
-                   edge_length=float(edge_length), min_size_fac=1.0, rim_size_fac=0.3, netgen=bool(netgen),
+                   edge_length=float(edge_length), min_size_fac=1.0, rim_size_fac=1.0, netgen=bool(netgen),
                    threads=int(num_threads or os.cpu_count() or 1))
         v, c, lab, info = _run(job, progress)
     info["source"] = "surfaces (classifySurfaces + createGeometry, remeshed)"

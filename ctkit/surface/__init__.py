@@ -9,7 +9,11 @@ geometric effect is measured in millimetres instead of judged by eye.
   honoured), closed at the volume border. :func:`marching_cubes_labels`
   extracts every label at once with the interfaces between neighbouring labels
   shared (same vertices on both sides); :func:`split_labels` cuts it into one
-  closed surface per label.
+  closed surface per label. :func:`label_surfaces` makes the conformal
+  multi-label surface for meshing several parts: thin background pockets
+  between two labels closed (:func:`close_label_gaps`) so that touching labels
+  share one interface sheet, smoothed, split, and checked that no two labels'
+  surfaces cross (:func:`crossing_labels`).
 * :func:`smooth_laplacian` is the paper's umbrella operator (Eq. 2);
   :func:`smooth_taubin` and :func:`smooth_windowed_sinc` do not shrink.
   :func:`laplacian_operator` builds the operator once so that a slider
@@ -47,6 +51,7 @@ geometry and topology helpers they share). Import the public names from
 from __future__ import annotations
 
 from .extraction import marching_cubes, marching_cubes_labels, split_labels
+from .labels import close_label_gaps, crossing_labels, label_surfaces
 from .smoothing import LaplacianOperator, laplacian_operator, smooth_laplacian, smooth_taubin, smooth_windowed_sinc
 from .decimation import decimate
 from .recipe import adjust_surface, DEFAULT_RECIPE, PRESETS
@@ -59,6 +64,9 @@ __all__ = [
     "marching_cubes",
     "marching_cubes_labels",
     "split_labels",
+    "close_label_gaps",
+    "crossing_labels",
+    "label_surfaces",
     "LaplacianOperator",
     "laplacian_operator",
     "smooth_laplacian",
