@@ -133,12 +133,17 @@ def run_case(label, surf, quality, kwargs):
                 dev=max(d1, d2), edge=info["edge_length_mm"], eps=info.get("epsilon_mm", float("nan")), mesh=mesh)
 
 
+TWO_REDUCTION = 0.7  # the multi-label surface decimated as the vertebra's is (about 40k triangles)
+
+
 def two_vertebrae_parts(gap_voxels=1) -> dict:
-    """C5, C6 and disc surfaces sharing their interfaces (ctkit.surface.label_surfaces, windowed sinc 50/0.02)."""
+    """C5, C6 and disc surfaces sharing their interfaces (ctkit.surface.label_surfaces: windowed sinc 50/0.02,
+    sheets decimated by TWO_REDUCTION)."""
     from ctkit import surface as ctsurf
 
     two = data.two_vertebrae()
-    parts = ctsurf.label_surfaces(two.labels, gap_voxels=gap_voxels, n_iter=50, pass_band=0.02, check=False)
+    parts = ctsurf.label_surfaces(two.labels, gap_voxels=gap_voxels, n_iter=50, pass_band=0.02,
+                                  target_reduction=TWO_REDUCTION, check=False)
     return {two.names[k]: p for k, p in parts.items()}
 
 
@@ -185,14 +190,17 @@ def two_section() -> None:
           "same input:")
     t = time.perf_counter()
     folded = two_vertebrae_parts(gap_voxels=0)
-    print(f"  without gap closing (surface nets + windowed sinc 50/0.02, {time.perf_counter() - t:.1f} s): "
+    print(f"  without gap closing (surface nets + windowed sinc 50/0.02 + decimate_sheets {TWO_REDUCTION}; "
+          f"phantom and surfaces "
+          f"{time.perf_counter() - t:.1f} s): "
           f"crossing label pairs {crossing_labels(folded)}")
     engine, why = choose_engine("auto", prepare_parts(folded), True)
     print(f"    engine=\"auto\" would run {engine}: {why[:200]}")
     t = time.perf_counter()
     parts = two_vertebrae_parts(gap_voxels=1)
-    print(f"  ctkit.surface.label_surfaces (one-voxel pockets between labels closed, same smoothing, "
-          f"{time.perf_counter() - t:.1f} s incl. its crossing check): "
+    print(f"  ctkit.surface.label_surfaces (one-voxel pockets between labels closed, same smoothing and "
+          f"decimation, "
+          f"phantom and surfaces {time.perf_counter() - t:.1f} s incl. the crossing check): "
           f"{', '.join(f'{k} {v.n_cells} triangles, {v.volume:.0f} mm^3' for k, v in parts.items())}; "
           f"crossing label pairs {crossing_labels(parts)}")
     engine, why = choose_engine("auto", prepare_parts(parts), True)

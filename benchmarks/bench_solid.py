@@ -1,6 +1,6 @@
 """Solid models (ctkit.solid): B-spline patch solids fitted to the phantoms' and the head CT's bone surfaces.
 
-Run with ``python benchmarks/bench_solid.py [--skip-cranium] [--skip-lumbar]`` (about 15-20 minutes
+Run with ``python benchmarks/bench_solid.py [--skip-cranium] [--skip-lumbar] [--only skull]`` (about 15-20 minutes
 on 2 cores; needs the ``[cad]`` extra, the Debian package ``invesalius-examples`` for the head CT and
 the cached real lumbar CT, ``ctkit fetch lumbar``, for its L3).
 
@@ -48,6 +48,39 @@ def genus(s: pv.PolyData) -> int:
     f = s.regular_faces
     e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
     return int(round((2 - (len(np.unique(f)) - len(e) + len(f))) / 2))
+
+
+def wall_thickness(surf: pv.PolyData, points: np.ndarray) -> np.ndarray:
+    """Distance (mm) from each point's nearest surface point inward, along the normal, to the other side."""
+    normals = surf.compute_normals(cell_normals=True, point_normals=False, auto_orient_normals=False)
+    cid, near = normals.find_closest_cell(points, return_closest_point=True)
+    n = np.asarray(normals.cell_data["Normals"])[cid]
+    out = np.full(len(points), np.nan)
+    for i, (p, d) in enumerate(zip(near, n)):
+        start = p - 1e-3 * d
+        hits, _ = surf.ray_trace(start, start - 50.0 * d)
+        if len(hits):
+            out[i] = float(np.linalg.norm(hits - start, axis=1).min())
+    return out
+
+
+def explain_refusal(surf: pv.PolyData, fig: dict) -> None:
+    """Which patches are off, and how thick the bone is there against the patch size."""
+    per = np.asarray(fig["patch_max_mm"]) if fig.get("patch_max_mm") is not None else np.zeros(0)
+    if len(per):
+        q = np.percentile(per, [50, 90, 99])
+        print(f"  per patch largest deviation: median {q[0]:.3f}, 90 % {q[1]:.3f}, 99 % {q[2]:.3f} mm; "
+              f"over 0.25 mm {int((per > 0.25).sum())}, over 1 mm {int((per > 1.0).sum())}, over 5 mm "
+              f"{int((per > 5.0).sum())} of {len(per)}")
+    pts = np.asarray(surf.points)
+    rng = np.random.default_rng(0)
+    sample = pts[rng.choice(len(pts), size=min(2000, len(pts)), replace=False)]
+    th = wall_thickness(surf, np.vstack([np.asarray(fig["worst_point"])[None], sample]))
+    ok = th[1:][np.isfinite(th[1:])]
+    print(f"  patch size {fig['patch_size_mm']:.2f} mm; bone wall thickness along the inward normal at the worst "
+          f"place {th[0]:.2f} mm; over the surface (2000 points): median {np.median(ok):.2f} mm, "
+          f"{100 * np.mean(ok < fig['patch_size_mm']):.0f} % thinner than a patch, {100 * np.mean(ok < 1.0):.0f} % "
+          f"under 1 mm")
 
 
 def lumbar_l3() -> pv.PolyData:
@@ -110,11 +143,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--skip-cranium", action="store_true", help="leave out the head CT's skull and mandible")
     ap.add_argument("--skip-lumbar", action="store_true", help="leave out the real lumbar CT's L3")
+    ap.add_argument("--only", default=None, help="fit only the surfaces whose name contains this (e.g. skull)")
     args = ap.parse_args()
     print(f"bench_solid: {load()}")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, surf, how in cases(args.skip_cranium, args.skip_lumbar):
+            if args.only and args.only not in name:
+                continue
             parts = surf if isinstance(surf, dict) else {"part1": surf}
             tris = sum(p.n_cells for p in parts.values())
             g = ", ".join(str(genus(p)) for p in parts.values())
@@ -125,6 +161,9 @@ def main() -> None:
             except CTKitError as exc:
                 t_fit = time.perf_counter() - t0
                 print(f"  refused after {t_fit:.1f} s: {exc}", flush=True)
+                fig = getattr(exc, "figures", None)
+                if fig and isinstance(surf, pv.PolyData):
+                    explain_refusal(surf, fig)
                 rows.append((name, tris, 0, t_fit, "refused", *[float("nan")] * 5))
                 continue
             t_fit = time.perf_counter() - t0

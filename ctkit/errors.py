@@ -17,6 +17,7 @@ __all__ = [
     "MissingDependencyError",
     "ParameterError",
     "PlateError",
+    "SolidFitError",
     "GzipDamage",
     "MeshingCancelled",
     "CalculixError",
@@ -111,6 +112,11 @@ class SolveCancelled(CalculixError, Cancelled):
 
 class FitCancelled(Cancelled):
     """The ``progress`` callback of :func:`ctkit.solid.fit_nurbs` returned ``False``."""
+
+
+class SolidFitError(InputError):
+    """:func:`ctkit.solid.fit_nurbs` could not fit patches close enough to the surface: the solid would
+    misrepresent the bone (its deviation or volume beyond the limits given)."""
 
 
 class PlateError(ParameterError):

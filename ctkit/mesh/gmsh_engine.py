@@ -209,6 +209,11 @@ np.savez(job["output"], points=coords.reshape(-1, 3), tets=np.concatenate(tets) 
          part=np.concatenate(owner) if owner else np.zeros(0, np.int64))
 import resource
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+try:  # ru_maxrss survives exec (it would be the parent's); VmHWM is this program's own
+    with open("/proc/self/status") as fh:
+        peak = next(float(l.split()[1]) / 1024.0 for l in fh if l.startswith("VmHWM:"))
+except (OSError, StopIteration, ValueError):
+    pass
 print("CTKIT_DONE " + json.dumps({"version": version, "names": names, "seconds": time.perf_counter() - t0,
                                   "cpu_seconds": time.process_time(), "peak_memory_mb": peak,
                                   "geometry_seconds": t1 - t0, "surface_seconds": t2 - t1, "n_repaired": n_repaired,

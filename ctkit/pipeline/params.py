@@ -146,6 +146,10 @@ PARAMS: dict[str, dict[str, Param]] = {
         "n_patches": Param(None, "int", "patches wanted per part instead of a patch size", lo=6),
         "max_refinements": Param(2, "int", "finer layouts tried when the tolerance is missed", lo=0),
         "n_rounds": Param(3, "int", "least-squares rounds of the fit", lo=1),
+        "max_deviation_mm": Param(1.0, "float", "refuse a solid whose patches lie farther than this from the "
+                                  "surface, mm", lo=0, lo_open=True),
+        "max_volume_error": Param(0.02, "float", "refuse a solid whose volume is off the surface's by more than "
+                                  "this fraction", lo=0, lo_open=True),
     },
     "mesh": {
         "quality": Param("fast", "choice", "fTetWild preset", choices=("fast", "default")),

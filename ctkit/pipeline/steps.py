@@ -177,6 +177,7 @@ def _step_solid(ctx, state, p, progress):
     try:
         model = fit_nurbs(surf, tolerance_mm=p["tolerance_mm"], patch_size_mm=p["patch_size_mm"],
                           n_patches=p["n_patches"], max_refinements=p["max_refinements"], n_rounds=p["n_rounds"],
+                          max_deviation_mm=p["max_deviation_mm"], max_volume_error=p["max_volume_error"],
                           progress=lambda f, m: progress(0.9 * f, m))
     except InputError as exc:  # a surface that cannot bound a solid: recorded, the mesh and FE still run
         return {}, {"status": "refused", "reason": str(exc)}

@@ -12,7 +12,7 @@ import numpy as np
 import pyvista as pv
 
 from .. import validate
-from ..errors import FitCancelled, InputError, ParameterError  # FitCancelled re-exported from its old home
+from ..errors import FitCancelled, InputError, ParameterError, SolidFitError  # FitCancelled re-exported from its old home
 from . import occ as _occ
 from .layout import quad_layout
 from .patches import fit_patches
@@ -203,6 +203,8 @@ def fit_nurbs(
     n_patches: int | None = None,
     max_refinements: int = 2,
     n_rounds: int = 3,
+    max_deviation_mm: float | None = 1.0,
+    max_volume_error: float | None = 0.02,
     progress: Callable[[float, str], object] | None = None,
 ) -> SolidModel:
     """Turn closed bone surfaces into watertight solids bounded by bicubic B-spline patches.
@@ -243,6 +245,14 @@ def fit_nurbs(
         Finer layouts tried when the tolerance is missed.
     n_rounds : int
         Least-squares rounds of the fit.
+    max_deviation_mm : float or None
+        Refuse (:class:`~ctkit.errors.SolidFitError`) a part whose patches
+        still lie farther than this from the surface after the refinements
+        (mm, at least ``tolerance_mm``): such a solid misrepresents the bone.
+        ``None``: no limit.
+    max_volume_error : float or None
+        Refuse a part whose solid's volume differs from the surface's by more
+        than this fraction (default 0.02). ``None``: no limit.
     progress : callable, optional
         ``progress(fraction, message)``; returning ``False`` stops with
         :class:`FitCancelled`.
@@ -258,6 +268,10 @@ def fit_nurbs(
         The ``[cad]`` extra is not installed (``pip install ctkit-fe[cad]``).
     ctkit.errors.InputError
         A surface is open, non-manifold, self-intersecting or in pieces.
+    ctkit.errors.SolidFitError
+        The patches miss the surface by more than ``max_deviation_mm`` or the
+        volume by more than ``max_volume_error`` (an ``InputError``): the
+        message gives the figures, how many patches are off and where.
 
     Examples
     --------
@@ -278,6 +292,11 @@ def fit_nurbs(
         validate.integer(n_patches, "n_patches", lo=6)
     validate.integer(max_refinements, "max_refinements", lo=0)
     validate.integer(n_rounds, "n_rounds", lo=1)
+    max_dev = math.inf
+    if max_deviation_mm is not None:
+        max_dev = max(validate.positive(max_deviation_mm, "max_deviation_mm", unit="mm"), tol)
+    if max_volume_error is not None:
+        max_volume_error = validate.positive(max_volume_error, "max_volume_error")
     _occ.occ()  # the missing extra fails here, before any work
     named = named_surfaces(surface)
     if not named:
@@ -343,6 +362,31 @@ def fit_nurbs(
         scale = float(np.ptp(points, axis=0).max())
         solid = _occ.sew_solid(_occ.bezier_faces(fit.control), tolerance=max(1e-6 * scale, 1e-7), name=name)
         t4 = time.perf_counter()
+        vol, _ = _occ.volume_area(solid)
+        surf_vol = float(abs(tri.volume))
+        vol_err = abs(vol) / surf_vol - 1.0 if surf_vol > 0 else 0.0
+        dev = fit.deviation_max_mm
+        off = fit.patch_max_mm > tol if fit.patch_max_mm is not None else np.zeros(0, bool)
+        if dev > max_dev or (max_volume_error is not None and abs(vol_err) > max_volume_error):
+            where = fit.worst_point if fit.worst_point is not None else np.full(3, np.nan)
+            tried = ", ".join(f"{a['n_patches']} patches: {a['deviation_max_mm']:.2f} mm" for a in attempts)
+            err = SolidFitError(
+                f"part {name!r}: the fitted patches miss the surface by up to {dev:.2f} mm (limit "
+                f"max_deviation_mm={max_dev:g}) and the solid's volume is {100 * vol_err:+.1f} % off the surface's "
+                f"(limit {100 * max_volume_error if max_volume_error is not None else float('inf'):g} %); "
+                f"{int(off.sum())} of {len(off)} patches deviate more than tolerance_mm={tol:g}, the worst at "
+                f"({where[0]:.1f}, {where[1]:.1f}, {where[2]:.1f}) mm; layout {layout.method}"
+                + (f" ({layout.problems[0]})" if layout.problems else "") + f"; tried {tried}. Patches larger than the "
+                "surface's features (thin plates, small holes) cannot follow them: give a smaller "
+                "patch_size_mm or more n_patches, simplify the surface (fill small holes, smooth), or mesh the "
+                "surface itself (ctkit.mesh.tetrahedralize), which needs no solid"
+            )
+            err.figures = dict(part=name, deviation_max_mm=float(dev), volume_error=float(vol_err),
+                               n_patches=int(layout.n_quads), patches_over_tolerance=int(off.sum()),
+                               patch_size_mm=float(math.sqrt(area / layout.n_quads)),
+                               patch_max_mm=None if fit.patch_max_mm is None else fit.patch_max_mm.copy(),
+                               worst_point=[float(x) for x in where], attempts=attempts)
+            raise err
         solids[name] = solid
         control[name] = fit.control
         record[name] = {
@@ -355,7 +399,10 @@ def fit_nurbs(
             "surface_triangles": int(len(faces)),
             "dropped_components": int(tri.field_data["dropped_components"][0]),
             "surface_area_mm2": area,
-            "surface_volume_mm3": float(abs(tri.volume)),
+            "surface_volume_mm3": surf_vol,
+            "solid_volume_mm3": float(abs(vol)),
+            "volume_error": float(vol_err),
+            "patches_over_tolerance": int(off.sum()),
             "method": f"{layout.method} quad layout; Loop-Schaefer bicubic patches of the Catmull-Clark "
                       "control mesh, point-to-plane least squares; BRepBuilderAPI_Sewing",
         }

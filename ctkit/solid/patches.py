@@ -162,6 +162,11 @@ class PatchFit:
     control: np.ndarray
     vertices: np.ndarray
     rounds: list[dict]
+    #: per patch, the largest distance (mm) of its samples to the surface and of the surface points
+    #: closest to it to the patch, after the last round
+    patch_max_mm: np.ndarray | None = None
+    #: where the largest deviation is (mm)
+    worst_point: np.ndarray | None = None
 
     @property
     def deviation_max_mm(self) -> float:
@@ -326,4 +331,8 @@ def fit_patches(
             "to_surface_mean_mm": float(dto.mean()), "to_surface_max_mm": float(dto.max()),
             "from_surface_mean_mm": float(dback.mean()), "from_surface_max_mm": float(dback.max()),
         })
-    return PatchFit(control=(M @ C).reshape(nq, 4, 4, 3), vertices=C, rounds=rounds)
+    per = dto.reshape(nq, ns).max(axis=1)
+    np.maximum.at(per, pq, dback)
+    worst = S[int(dto.argmax())] if dto.max() >= dback.max() else dense[int(dback.argmax())]
+    return PatchFit(control=(M @ C).reshape(nq, 4, 4, 3), vertices=C, rounds=rounds, patch_max_mm=per,
+                    worst_point=np.asarray(worst, dtype=np.float64))

@@ -26,7 +26,7 @@ from .extraction import marching_cubes_labels, split_labels
 from .history import record
 from .smoothing import smooth_windowed_sinc
 
-__all__ = ["close_label_gaps", "label_surfaces", "crossing_labels"]
+__all__ = ["close_label_gaps", "label_surfaces", "crossing_labels", "decimate_sheets"]
 
 
 def _shift(a: np.ndarray, r: int, axis: int) -> np.ndarray:
@@ -167,6 +167,116 @@ def crossing_labels(surfaces: dict) -> dict[tuple, int]:
     return found
 
 
+def _closed_and_apart(points: np.ndarray, faces: np.ndarray, pair: np.ndarray) -> bool:
+    """Every label's triangles close (each edge once each way) and no triangle repeats."""
+    key = np.sort(faces, axis=1)
+    if len(np.unique(key, axis=0)) != len(key):
+        return False
+    for value in np.unique(pair[pair > 0]):
+        f = np.vstack([faces[pair[:, 0] == value], faces[pair[:, 1] == value][:, ::-1]])
+        d = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        k = np.sort(d, axis=1)
+        sign = np.where(d[:, 0] < d[:, 1], 1, -1)
+        _, inv = np.unique(k, axis=0, return_inverse=True)
+        bal = np.zeros(inv.max() + 1, np.int64)
+        np.add.at(bal, inv.ravel(), sign)
+        if bal.any():
+            return False
+    return True
+
+
+def _edge_uses(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    k = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    return np.unique(k, axis=0, return_counts=True)
+
+
+def _manifold_piece(faces: np.ndarray, before: np.ndarray) -> bool:
+    """No repeated triangle, every edge used once or twice, and the same border as ``before``."""
+    if len(np.unique(np.sort(faces, axis=1), axis=0)) != len(faces):
+        return False
+    e, n = _edge_uses(faces)
+    if (n > 2).any():
+        return False
+    e0, n0 = _edge_uses(before)
+    border, border0 = e[n == 1], e0[n0 == 1]
+    return len(border) == len(border0) and bool((np.unique(border, axis=0) == np.unique(border0, axis=0)).all())
+
+
+def decimate_sheets(surface: pv.PolyData, *, target_reduction: float) -> pv.PolyData:
+    """Fewer triangles on a multi-label surface, its interface sheets still shared and its rims unchanged.
+
+    Each sheet (the triangles between one pair of labels) is decimated on its
+    own by VTK's ``vtkDecimatePro`` (vertices removed, none moved, topology
+    kept), except the strip of triangles touching a rim (a curve where three
+    or more sheets meet), which is kept as it is: so the sheets still meet at
+    the same vertices, and no two sheets get the same triangle at a thin wedge.
+    If the result is not a set of closed label surfaces, the input is returned
+    (``field_data["decimate_sheets"]`` says which).
+
+    Parameters
+    ----------
+    surface : pyvista.PolyData
+        From :func:`marching_cubes_labels` (``cell_data["labels"]``), smoothed or not.
+    target_reduction : float
+        Fraction of the triangles to remove, in [0, 1).
+
+    Returns
+    -------
+    pyvista.PolyData
+        With ``cell_data["labels"]``.
+    """
+    r = validate.number(target_reduction, "target_reduction", lo=0.0, hi=1.0, hi_open=True)
+    points = np.asarray(surface.points, np.float64)
+    faces = np.asarray(surface.faces).reshape(-1, 4)[:, 1:]
+    pair = np.asarray(surface.cell_data["labels"], np.int64)
+    if r == 0.0:
+        return surface
+    kinds, kind = np.unique(pair, axis=0, return_inverse=True)
+    kind = kind.ravel()
+    # vertices on two or more sheets: the rims
+    n_sheets = np.zeros(len(points), np.int64)
+    for k in range(len(kinds)):
+        n_sheets[np.unique(faces[kind == k])] += 1
+    rim = n_sheets >= 2
+    out_f, out_p = [], []
+    for k in range(len(kinds)):
+        f = faces[kind == k]
+        strip = rim[f].any(axis=1)
+        out_f.append(f[strip])
+        out_p.append(np.repeat(kinds[k][None], strip.sum(), axis=0))
+        rest = f[~strip]
+        if len(rest) < 10:
+            out_f.append(rest)
+            out_p.append(np.repeat(kinds[k][None], len(rest), axis=0))
+            continue
+        used, inv = np.unique(rest, return_inverse=True)
+        piece = pv.PolyData.from_regular_faces(points[used], inv.reshape(-1, 3))
+        piece.point_data["vid"] = used
+        want = min(r * len(f) / len(rest), 0.95)
+        ff = rest
+        for _ in range(3):  # vtkDecimatePro now and then folds a narrow neck onto itself: less then
+            dec = piece.decimate_pro(want, feature_angle=180.0, splitting=False, preserve_topology=True,
+                                     boundary_vertex_deletion=False)
+            cand = np.asarray(dec.point_data["vid"])[np.asarray(dec.faces).reshape(-1, 4)[:, 1:]]
+            if _manifold_piece(cand, rest):
+                ff = cand
+                break
+            want *= 0.7
+        out_f.append(ff)
+        out_p.append(np.repeat(kinds[k][None], len(ff), axis=0))
+    new_f, new_p = np.concatenate(out_f), np.concatenate(out_p)
+    ok = _closed_and_apart(points, new_f, new_p)
+    if not ok:
+        out = surface.copy()
+        out.field_data["decimate_sheets"] = np.array(["not decimated: the decimated sheets did not close"])
+        return out
+    used, inv = np.unique(new_f, return_inverse=True)
+    out = pv.PolyData.from_regular_faces(points[used], inv.reshape(-1, 3))
+    out.cell_data["labels"] = new_p.astype(np.int32)
+    out.field_data["decimate_sheets"] = np.array([f"{len(faces)} -> {len(new_f)} triangles"])
+    return out
+
+
 def label_surfaces(
     labels: sitk.Image,
     *,
@@ -174,6 +284,7 @@ def label_surfaces(
     gap_voxels: int = 1,
     n_iter: int = 50,
     pass_band: float = 0.02,
+    target_reduction: float = 0.0,
     check: bool = True,
 ) -> dict[int, pv.PolyData]:
     """One closed, smoothed surface per label, touching labels sharing single interface sheets.
@@ -199,6 +310,9 @@ def label_surfaces(
     n_iter, pass_band : int, float
         Windowed-sinc smoothing (see :func:`smooth_windowed_sinc`); ``n_iter=0``
         keeps the voxel stair steps.
+    target_reduction : float
+        Fraction of the triangles removed after smoothing by :func:`decimate_sheets`
+        (interfaces still shared, rims unchanged); 0 keeps them all.
     check : bool
         Raise :class:`~ctkit.errors.InputError` when two labels' smoothed
         surfaces still cross (about 2 s for 100k triangles).
@@ -230,6 +344,9 @@ def label_surfaces(
     sheets = marching_cubes_labels(img, values=values)
     if n_iter:
         sheets = smooth_windowed_sinc(sheets, n_iter=n_iter, pass_band=pass_band)
+    if target_reduction:
+        sheets = record(decimate_sheets(sheets, target_reduction=target_reduction), sheets, "decimate_sheets",
+                        {"target_reduction": float(target_reduction)})
     parts = split_labels(sheets)
     if check:
         found = crossing_labels(parts)
@@ -241,5 +358,5 @@ def label_surfaces(
                 "smaller n_iter)"
             )
     params = dict(values=None if values is None else list(values), gap_voxels=gap, n_iter=int(n_iter),
-                  pass_band=float(pass_band))
+                  pass_band=float(pass_band), target_reduction=float(target_reduction))
     return {k: record(p, p, "label_surfaces", params) for k, p in parts.items()}

@@ -212,3 +212,23 @@ def test_docstring_examples_run():
         for test in finder.find(fn, fn.__name__, globs=dict(vars(mod))):
             runner.run(test)
     assert runner.failures == 0 and runner.tries >= 3
+
+
+def test_a_fit_that_misses_the_surface_is_refused_not_returned():
+    from ctkit.errors import SolidFitError
+
+    coarse = pv.Sphere(radius=R_BALL, theta_resolution=30, phi_resolution=30)
+    few = dict(n_patches=24, max_refinements=0, tolerance_mm=0.01)  # a few dozen patches: ~0.07 mm off
+    with pytest.raises(SolidFitError, match=r"miss the surface by up to .* patches deviate more than") as info:
+        fit_nurbs(coarse, max_deviation_mm=0.01, **few)
+    fig = info.value.figures
+    assert isinstance(info.value, InputError)  # the pipeline's solid stage records it as refused
+    assert fig["deviation_max_mm"] > 0.01 and fig["patches_over_tolerance"] > 0 and len(fig["patch_max_mm"]) >= 6
+    assert np.linalg.norm(fig["worst_point"]) == pytest.approx(R_BALL, abs=1.0)
+    # without limits the same fit is returned, its record saying how far off it is
+    model = fit_nurbs(coarse, max_deviation_mm=None, max_volume_error=None, **few)
+    rec = model.record["part1"]
+    assert not rec["within_tolerance"] and rec["deviation_max_mm"] == pytest.approx(fig["deviation_max_mm"])
+    assert rec["volume_error"] == pytest.approx(fig["volume_error"])
+    with pytest.raises(SolidFitError, match=r"volume is \+0\.\d % off"):
+        fit_nurbs(coarse, max_volume_error=1e-4, **few)
