@@ -332,8 +332,9 @@ def check_parts_apart(parts: list[Part]) -> None:
         "the surfaces of " + ", ".join(f"{x} and {y} cross each other ({n} triangle pairs)" for (x, y), n in
                                       found.items())
         + f", around ({where[0]:.1f}, {where[1]:.1f}, {where[2]:.1f}) mm: touching labels smoothed into each "
-        "other. Gmsh needs parts that meet only at shared interface triangles; engine=\"ftetwild\" meshes "
-        "this input, or smooth the multi-label surface less (or leave a gap between the labels)"
+        "other. Gmsh needs parts that meet only at shared interface triangles: make them with "
+        "ctkit.surface.label_surfaces (it gives the thin pockets between touching labels to a label, so they "
+        "share one interface sheet); engine=\"ftetwild\" meshes this input as it is"
     )
 
 

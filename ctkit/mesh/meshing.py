@@ -116,7 +116,8 @@ def tetrahedralize(
         :func:`ctkit.surface.marching_cubes_labels` (``cell_data["labels"]``)
         is split into one part per label (named ``label<k>``; pass
         ``{name: s for ...}`` from :func:`ctkit.surface.split_labels` to name
-        them). Normals should point outward; a surface enclosing a negative
+        them; :func:`ctkit.surface.label_surfaces` gives touching labels
+        single shared interface sheets, which Gmsh needs). Normals should point outward; a surface enclosing a negative
         volume is turned inside out first. Inputs are not modified.
     edge_length : float, optional
         Ideal element edge length in **mm** (fTetWild's ``-l`` takes a fraction
