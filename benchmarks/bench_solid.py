@@ -1,6 +1,6 @@
 """Solid models (ctkit.solid): B-spline patch solids fitted to the phantoms' and the head CT's bone surfaces.
 
-Run with ``python benchmarks/bench_solid.py [--skip-cranium] [--skip-lumbar] [--only skull]`` (about 15-20 minutes
+Run with ``python benchmarks/bench_solid.py [--skip-cranium] [--skip-lumbar] [--only skull] [--thin-plates]`` (about 15-20 minutes
 on 2 cores; needs the ``[cad]`` extra, the Debian package ``invesalius-examples`` for the head CT and
 the cached real lumbar CT, ``ctkit fetch lumbar``, for its L3).
 
@@ -83,6 +83,25 @@ def explain_refusal(surf: pv.PolyData, fig: dict) -> None:
           f"under 1 mm")
 
 
+def thin_plates() -> None:
+    """Why thin bone fails: a flat ellipsoid (a plate) fitted at patch sizes around its thickness."""
+    print("\nthin plates: ellipsoid 30 x 30 mm, thickness t at its centre, max_refinements=0, no limits")
+    print(f"  {'t mm':>5} {'patch mm':>8} {'patches':>7} {'layout':<16} {'dev max mm':>10} {'volume':>8} {'s':>5}")
+    for half, sizes in ((2.0, (5.0, 2.0)), (0.5, (5.0, 2.0, 1.0, 0.7))):
+        plate = pv.ParametricEllipsoid(15.0, 15.0, half, u_res=120, v_res=120, w_res=0).triangulate().clean()
+        for size in sizes:
+            t0 = time.perf_counter()
+            try:
+                rec = fit_nurbs(plate, patch_size_mm=size, max_refinements=0, max_deviation_mm=None,
+                                max_volume_error=None).record["part1"]
+            except CTKitError as exc:
+                print(f"  {2 * half:>5.1f} {size:>8.1f}  refused: {str(exc)[:90]}")
+                continue
+            print(f"  {2 * half:>5.1f} {size:>8.1f} {rec['n_patches']:>7} {rec['layout_method'][:16]:<16} "
+                  f"{rec['deviation_max_mm']:>10.2f} {100 * rec['volume_error']:>+7.1f}% "
+                  f"{time.perf_counter() - t0:>5.0f}", flush=True)
+
+
 def lumbar_l3() -> pv.PolyData:
     """L3 of the real lumbar CT as ``ctkit demo`` makes it: grown from one click per vertebra, DEMO_PARAMS."""
     from ctkit.pipeline import DEMO_PARAMS, Pipeline
@@ -144,8 +163,12 @@ def main() -> None:
     ap.add_argument("--skip-cranium", action="store_true", help="leave out the head CT's skull and mandible")
     ap.add_argument("--skip-lumbar", action="store_true", help="leave out the real lumbar CT's L3")
     ap.add_argument("--only", default=None, help="fit only the surfaces whose name contains this (e.g. skull)")
+    ap.add_argument("--thin-plates", action="store_true", help="only the thin-plate series (why thin bone fails)")
     args = ap.parse_args()
     print(f"bench_solid: {load()}")
+    if args.thin_plates:
+        thin_plates()
+        return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, surf, how in cases(args.skip_cranium, args.skip_lumbar):
