@@ -161,6 +161,14 @@ def _run_pipeline(pl, rf, args, say, label: str, extra=None) -> int:
     counts = prov.get("counts", {})
     if counts:
         print("  " + ", ".join(f"{k.replace('n_', '')}: {v}" for k, v in counts.items()))
+    solid = pl.results["solid"].info if "solid" in pl.results else None
+    if solid is not None:
+        if solid.get("status") == "completed":
+            d = solid.get("deviation", {})
+            print(f"  solid model: {solid.get('n_patches')} B-spline patches, deviation mean {d.get('mean_mm', 0):.3f} / "
+                  f"max {d.get('max_mm_both', d.get('max_mm', 0)):.2f} mm, volume {100 * solid.get('volume_error', 0):+.2f} %")
+        else:  # skipped or refused: say why in one line (the whole reason is in provenance.json and the report)
+            print(f"  solid model: {solid.get('status')} ({str(solid.get('reason', '')).split('; ')[0]})")
     fe = pl.results["fe"].info if "fe" in pl.results else None
     if fe is not None:
         if fe.get("status") == "completed" and "stiffness_N_per_mm" in fe:

@@ -110,6 +110,11 @@ def test_run_then_report_on_a_small_phantom(tmp_path, capsys):
     assert main(["run", str(config), "--input", str(ct), "--out", str(out), "--json", "-q"]) == 0
     again = json.loads(capsys.readouterr().out)
     assert {s["source"] for s in again["steps"]} == {"disk"}
+    # the human summary says what became of the solid model and the compression test, one line each
+    assert main(["run", str(config), "--input", str(ct), "--out", str(out), "-q"]) == 0
+    text = capsys.readouterr().out
+    assert "  solid model: skipped (solid.enabled is false (" in text
+    assert "  compression test: stiffness " in text
 
 
 def test_run_with_a_bad_configuration_names_the_key(tmp_path):

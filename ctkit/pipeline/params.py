@@ -196,10 +196,12 @@ PARAMS: dict[str, dict[str, Param]] = {
 DEMO_PARAMS: dict[str, dict[str, dict]] = {
     # L3 of the real lumbar CT (ctkit.data.lumbar_ct), grown from one click per vertebral body L5-T12
     # and one on the aorta (ctkit.data.lumbar_seeds), cut from L2 and L4 at the discs and facet joints
-    # the solid (when the [cad] extra is installed): one layout of 2,400 patches, no refinement, about
-    # 0.05 mm mean and 0.5 mm largest deviation on these 3 mm (lumbar) and 0.8 mm (head) voxels
+    # the solid (when the [cad] extra is installed): one layout, no refinement; on L3 4,000 patches give
+    # 0.03 mm mean and 0.48 mm largest deviation, +0.2 % volume, in about 20 s (2,400 patches miss two thin
+    # processes by 1.2 mm, beyond fit_nurbs' max_deviation_mm, and are refused); the head CT's mandible
+    # comes in several pieces, which no single solid bounds: refused, and the run goes on
     "lumbar": {"segment": {"method": "grow"}, "surface": {"label": 3, "sigma_mm": 1.5, "target_reduction": 0.5},
-               "solid": {"n_patches": 2400, "max_refinements": 0, "tolerance_mm": 0.5},
+               "solid": {"n_patches": 4000, "max_refinements": 0, "tolerance_mm": 0.5},
                "mesh": {"engine": "auto", "quality": "fast", "target_elements": 30000}},
     "phantom": {"surface": {"target_reduction": 0.8}, "mesh": {"quality": "fast"}},
     "cranium": {"surface": {"target_reduction": 0.8}, "solid": {"n_patches": 2400, "max_refinements": 0,
