@@ -1,6 +1,6 @@
 """EditWidget: paint and erase labels on a slice with the mouse, undo/redo, every edit in an EditLog.
 
-The slice is drawn in an ipympl figure (:class:`SliceCanvas`): matplotlib's
+The slice is drawn in an ipympl figure (:class:`~widgets._base.slices.SliceViewer`): matplotlib's
 own mouse events (press, drag, release, scroll) travel from the browser to
 the kernel over the widget's comm, so no extra browser extension is needed
 beyond ipympl, which the ``widgets`` extra installs.

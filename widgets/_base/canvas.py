@@ -1,7 +1,9 @@
 """The slice view of the widgets: an ipympl canvas that reports the mouse, and the slice view's parameters.
 
-:class:`SliceCanvas` draws a slice picture with square pixels in mm and gives
-mouse presses, drags and releases in pixel coordinates; :class:`SliceParams`
+:func:`canvas_class` is ipympl's canvas with drawing serialised by a lock, and
+:func:`step_slice` the wheel's slice step, both used by
+:class:`~widgets._base.slices.SliceViewer` (``SliceCanvas`` is its old name,
+kept working); :class:`SliceParams`
 is the mixin of every widget with a slice view (``plane``, ``index``,
 ``window``, ``opacity``).
 """
@@ -10,9 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import io
-import threading
 import time
-from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -78,187 +78,14 @@ def canvas_class():
     return _CANVAS_CLASS
 
 
-class SliceCanvas:
-    """A slice picture in an ipympl figure that reports mouse presses, drags and releases.
+def __getattr__(name):
+    # SliceCanvas, the one-view canvas of the first widgets, is now the SliceViewer (same face, one view by
+    # default); imported lazily because the viewer module builds on this one
+    if name == "SliceCanvas":
+        from .slices import SliceViewer
 
-    The picture is an (rows, cols, 3) uint8 array drawn with square pixels in
-    mm; circles (seed bubbles, the brush) are drawn over it in mm. Mouse
-    events are given to the handlers in the picture's (row, col) pixel
-    coordinates (fractional; row 0 at the top).
-
-    Parameters
-    ----------
-    size_px : int
-        Width and height of the figure in pixels.
-    css_class : str
-        CSS class of the canvas widget (a stable selector for browser tests).
-
-    Attributes
-    ----------
-    widget : ipympl Canvas
-        The ipywidget to place in a layout.
-    lock : threading.RLock
-        Held while the figure is changed or drawn.
-    draws : int
-        Frames drawn for the browser so far.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> c = SliceCanvas(size_px=120)
-    >>> c.show(np.zeros((10, 20, 3), np.uint8), (1.0, 0.5))
-    >>> c.png()[:4] == b"\\x89PNG"
-    True
-    >>> c.close()
-    """
-
-    def __init__(self, *, size_px: int = 420, css_class: str = "ctkit-slice-canvas"):
-        backend = require_ipympl()
-        from matplotlib.figure import Figure
-        from matplotlib.patches import Circle
-
-        self.lock = threading.RLock()
-        dpi = 100
-        self.figure = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi, facecolor="black")
-        canvas = canvas_class()(self.figure)
-        canvas.__dict__["_ctkit_lock"] = self.lock
-        self._manager = backend.FigureManager(canvas, id(self) & 0xFFFF)
-        canvas.toolbar_visible = False
-        canvas.header_visible = False
-        canvas.footer_visible = False
-        canvas.resizable = False
-        canvas.capture_scroll = True
-        canvas.add_class(css_class)
-        self.widget = canvas
-        self.ax = self.figure.add_axes((0, 0, 1, 1))
-        self.ax.set_axis_off()
-        self.ax.set_facecolor("black")
-        self._image = None
-        self._shape = None
-        self._pixel_mm = (1.0, 1.0)
-        self._circles: list = []
-        self._cursor = Circle((0, 0), 1.0, fill=False, color="yellow", lw=1.2, visible=False, zorder=5)
-        self.ax.add_patch(self._cursor)
-        self._handlers: list[Callable] = []
-        self.draws = 0
-        for name in ("button_press_event", "motion_notify_event", "button_release_event", "scroll_event"):
-            canvas.mpl_connect(name, self._on_event)
-        canvas.mpl_connect("draw_event", self._on_draw)
-
-    # -- content
-    def show(self, rgb: np.ndarray, pixel_mm, *, redraw: bool = True) -> None:
-        """Show an (rows, cols, 3) uint8 picture whose pixels are ``pixel_mm`` = (row, col) mm."""
-        rows, cols = rgb.shape[:2]
-        rmm, cmm = float(pixel_mm[0]), float(pixel_mm[1])
-        with self.lock:
-            extent = (-0.5 * cmm, (cols - 0.5) * cmm, (rows - 0.5) * rmm, -0.5 * rmm)
-            if self._image is None:
-                self._image = self.ax.imshow(rgb, extent=extent, interpolation="nearest", origin="upper",
-                                             aspect="equal", zorder=1)
-            else:
-                self._image.set_data(rgb)
-                if (rows, cols) != self._shape or (rmm, cmm) != self._pixel_mm:
-                    self._image.set_extent(extent)
-            if (rows, cols) != self._shape or (rmm, cmm) != self._pixel_mm:
-                self.ax.set_xlim(extent[0], extent[1])
-                self.ax.set_ylim(extent[2], extent[3])
-                self.ax.apply_aspect()  # mouse positions map right before the first draw too
-            self._shape, self._pixel_mm = (rows, cols), (rmm, cmm)
-        if redraw:
-            self.redraw()
-
-    def set_circles(self, circles: Sequence[tuple], *, redraw: bool = True) -> None:
-        """Draw circles ``(row, col, radius_mm, colour, linestyle)`` (row/col in pixels) over the picture."""
-        from matplotlib.patches import Circle
-
-        with self.lock:
-            for c in self._circles:
-                c.remove()
-            self._circles = []
-            rmm, cmm = self._pixel_mm
-            for row, col, r_mm, colour, style in circles:
-                patch = Circle((col * cmm, row * rmm), r_mm, fill=False, color=colour, lw=1.5, ls=style, zorder=4)
-                self.ax.add_patch(patch)
-                self._circles.append(patch)
-        if redraw:
-            self.redraw()
-
-    def set_cursor(self, row: float | None, col: float | None = None, radius_mm: float = 1.0, *,
-                   colour="yellow", redraw: bool = True) -> None:
-        """Show the brush ring at (row, col) pixels with ``radius_mm`` (``row=None`` hides it)."""
-        with self.lock:
-            if row is None:
-                if not self._cursor.get_visible():
-                    return
-                self._cursor.set_visible(False)
-            else:
-                rmm, cmm = self._pixel_mm
-                self._cursor.set_center((col * cmm, row * rmm))
-                self._cursor.set_radius(radius_mm)
-                self._cursor.set_color(colour)
-                self._cursor.set_visible(True)
-        if redraw:
-            self.redraw()
-
-    def redraw(self) -> None:
-        """Ask the browser for a new frame (drawn when it asks back; nothing happens without a browser)."""
-        self.widget.draw_idle()
-
-    def png(self) -> bytes:
-        """The figure as PNG bytes (drawn with Agg here, whether or not a browser shows it)."""
-        buf = io.BytesIO()
-        with self.lock:
-            self.figure.savefig(buf, format="png", facecolor=self.figure.get_facecolor())
-        return buf.getvalue()
-
-    # -- mouse
-    def on_mouse(self, handler: Callable) -> None:
-        """Call ``handler(kind, row, col, event)`` on mouse events over the picture.
-
-        ``kind`` is ``"press"``, ``"drag"`` (moved with a button down),
-        ``"move"`` (no button), ``"release"``, ``"scroll"`` or ``"leave"``
-        (row and col None). ``event`` is matplotlib's event (``button``,
-        ``step``, ``modifiers``...).
-        """
-        self._handlers.append(handler)
-
-    def pixel_of(self, x_mm: float, y_mm: float) -> tuple[float, float]:
-        """(row, col) pixel of a point in the axes' mm coordinates."""
-        rmm, cmm = self._pixel_mm
-        return y_mm / rmm, x_mm / cmm
-
-    def _on_event(self, event) -> None:
-        if self._shape is None:
-            return
-        kind = {"button_press_event": "press", "button_release_event": "release",
-                "scroll_event": "scroll"}.get(event.name)
-        if kind is None:
-            kind = "drag" if getattr(event, "buttons", None) else "move"
-        inside = event.inaxes is self.ax and event.xdata is not None
-        row = col = None
-        if inside:
-            row, col = self.pixel_of(event.xdata, event.ydata)
-            rows, cols = self._shape
-            if not (-0.5 <= row <= rows - 0.5 and -0.5 <= col <= cols - 0.5):
-                inside = False
-        if not inside:
-            if kind in ("press", "scroll"):
-                return
-            if kind == "move":
-                kind = "leave"
-            if kind == "drag":
-                return
-        for h in list(self._handlers):
-            h(kind, row, col, event)
-
-    def _on_draw(self, event) -> None:
-        self.draws += 1
-
-    def close(self) -> None:
-        """Close the canvas widget (and its toolbar)."""
-        with contextlib.suppress(Exception):
-            self._manager.toolbar.close()
-        self.widget.close()
+        return SliceViewer
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # --------------------------------------------------------------------------- slice view parameters

@@ -1,7 +1,7 @@
 """The slice viewer of every 2-D widget: one or three linked views with zoom, pan, window/level and markers.
 
-:class:`SliceViewer` has the face of :class:`widgets._base.canvas.SliceCanvas`
-(``show``, ``set_circles``, ``set_cursor``, ``on_mouse``, ``png``...), so a
+:class:`SliceViewer` has the face the one-view ``SliceCanvas`` had (and is
+that name now: ``show``, ``set_circles``, ``set_cursor``, ``on_mouse``, ``png``...), so a
 widget draws its plane as before and its mouse handlers get the same
 (row, col) pixels; :meth:`SliceViewer.bind` links it to the widget's volume,
 plane and slice controls, its window and its undo. Then it also gives:
