@@ -11,10 +11,10 @@ import SimpleITK as sitk
 
 from ctkit.convert import array_to_image, geometry, image_to_array, image_to_local_grid, local_to_world
 from ctkit.errors import ParameterError
-from ctkit.render import LABEL_COLOURS, PLANES, WINDOWS, render_png
+from ctkit.render import LABEL_COLOURS, PLANES, WINDOWS, plane_of, plane_spacing, slice_rgb, window_to_uint8
 from ctkit.segment import TISSUE_PRESETS, hu_histogram, suggest_threshold, threshold_hu
 
-from ._base.canvas import SliceParams
+from ._base.canvas import SliceParams, step_slice
 from ._base.checks import check_downsample
 from ._base.controls import QuietControls, flow
 from ._base.deps import require_ipywidgets
@@ -22,6 +22,7 @@ from ._base.hu import HURange
 from ._base.params import PipelineParams
 from ._base.pictures import mime_bundle, tiles_png
 from ._base.scene import Scene, png_bytes
+from ._base.slices import SliceViewer
 
 __all__ = ["ThresholdWidget"]
 
@@ -67,6 +68,12 @@ def band_surface(grid, lower: float, upper: float, *, name: str = "values", inte
 class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
     """Global HU threshold with a range slider, histogram, slice overlay and 3-D preview.
 
+    The slices are shown in the slice viewer every 2-D widget shares
+    (:class:`~widgets._base.slices.SliceViewer`, :attr:`slice_viewer`): one or
+    three linked views, zoom, pan, window/level by right drag and presets, the
+    HU under the mouse; the voxels in range are drawn over the grey slices in
+    :data:`RANGE_COLOUR`.
+
     Parameters
     ----------
     volume : SimpleITK.Image
@@ -86,12 +93,14 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
         Opacity of the overlay of the selected voxels, 0..1.
     view_size : (int, int)
         Size of the 3-D view in pixels.
+    canvas_px : int
+        Size of the slice viewer's figure in pixels (default the 3-D view's height).
 
     Attributes
     ----------
     widget : ipywidgets.VBox
-        The range slider and presets, the slice and 3-D views, the histogram
-        with the slice controls, and the apply button.
+        The range slider and presets, the slice viewer and 3-D view, the
+        histogram with the slice controls, and the apply button.
     last_update : dict
         Timings (s) of the latest update: ``overlay_s`` (slice overlay and
         histogram), ``preview_s`` (3-D: contour, move to world, render),
@@ -125,7 +134,7 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
 
     def __init__(self, volume: sitk.Image, *, lower=226, upper=3071, preview_downsample: int = 2,
                  plane: str = "axial", index: int | None = None, window="bone", opacity: float = 0.45,
-                 view_size=(400, 400)):
+                 view_size=(400, 400), canvas_px: int | None = None):
         ipw = require_ipywidgets()
         self._geom = geometry(volume)
         if volume.GetNumberOfComponentsPerPixel() != 1 or volume.GetPixelID() in (
@@ -167,8 +176,12 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
         self._w_plane.add_class("ctkit-plane")
         self._w_slice = ipw.IntSlider(min=0, max=1, value=0, description="slice", continuous_update=True)
         self._w_slice.add_class("ctkit-slice-index")
-        self._w_slice_view = ipw.Image(format="png")
-        self._w_slice_view.add_class("ctkit-slice-view")
+        self._grey_cache: dict = {}
+        self._canvas = SliceViewer(size_px=int(canvas_px or view_size[1]), css_class="ctkit-threshold-canvas")
+        self._canvas.on_mouse(self._on_mouse)
+        self._canvas.bind(self._geom, volume=self._arr, plane=self._w_plane, index=self._w_slice,
+                          render=self._render_slice,
+                          window=(lambda: self._window, lambda w: self.set_params(window=w)))
         self._w_hist = ipw.Image(format="png")
         self._w_hist.add_class("ctkit-histogram")
         self._w_info = ipw.HTML()
@@ -202,7 +215,7 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
         self._w_slice.observe(self._on_slice, names="value")
         self._w_apply.on_click(lambda _: self.apply())
 
-        views = ipw.HBox([self._w_slice_view, self._scene.widget])
+        views = flow([self._canvas.panel, self._scene.widget])
         slice_box = ipw.VBox([self._w_plane, self._w_slice])
         apply_box = ipw.HBox([self._w_apply, self._w_progress, self._w_status])
         self.widget = ipw.VBox([flow([self._hu.widget, self._w_preset]), views,
@@ -329,13 +342,9 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
 
     # -- views --------------------------------------------------------------------------------
     def overlay_png(self) -> bytes:
-        """PNG of the current slice with the voxels in range overlaid."""
-        p = self._all_params()
-        slab, idx = self._slab(p["plane"], p["index"])
-        lab = (slab >= p["lower"]) & (slab <= p["upper"])
-        level, width = p["window"]
-        return render_png(slab, self._geom.spacing, p["plane"], idx, level=level, width=width,
-                          labels_arr=lab.view(np.uint8), opacity=p["opacity"], max_size=400)
+        """PNG of the slice viewer: the current slice with the voxels in range overlaid (as zoomed and windowed)."""
+        with self._lock:
+            return self._canvas.png()
 
     def histogram_png(self) -> bytes:
         """PNG of the HU histogram (log counts) with the current range shaded."""
@@ -352,6 +361,7 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
 
     def close(self) -> None:
         """Free the 3-D view's plotter and close the ipywidgets."""
+        self._canvas.close()
         self._scene.close()
         stack = [self.widget]
         while stack:
@@ -361,16 +371,24 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
 
     # -- internals ----------------------------------------------------------------------------
     def _window_changed(self) -> None:
-        pass  # the slice is drawn from the volume each time
+        self._grey_cache.clear()
 
-    def _slab(self, plane: str, index: int):
-        """The one-voxel-thick slab holding the plane, and the plane's index in it (0)."""
-        a = self._arr
-        if plane == "axial":
-            return a[index:index + 1], 0
-        if plane == "coronal":
-            return a[:, index:index + 1, :], 0
-        return a[:, :, index:index + 1], 0
+    def _grey(self, plane: str, index: int) -> np.ndarray:
+        """The windowed grey slice (cached: a range move redraws only the overlay)."""
+        key = (plane, index, tuple(self._window))
+        g = self._grey_cache.get(key)
+        if g is None:
+            g = window_to_uint8(plane_of(self._arr, plane, index), *self._window)
+            if len(self._grey_cache) > 64:
+                self._grey_cache.clear()
+            self._grey_cache[key] = g
+        return g
+
+    def _render_slice(self, plane: str, index: int) -> np.ndarray:
+        """Any slice as an (rows, cols, 3) uint8 picture: the grey CT, the voxels in range in :data:`RANGE_COLOUR`."""
+        lo, hi = self._w_range.value
+        hu = plane_of(self._arr, plane, index)
+        return slice_rgb(self._grey(plane, index), ((hu >= lo) & (hu <= hi)).view(np.uint8), opacity=self._opacity)
 
     def _sync_preset(self) -> None:
         lo, hi = self._w_range.value
@@ -386,7 +404,7 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
         t0 = time.perf_counter()
         with self._lock:
             p = self._all_params()
-            self._w_slice_view.value = self.overlay_png()
+            self._canvas.show(self._render_slice(p["plane"], p["index"]), plane_spacing(self._geom.spacing, p["plane"]))
             self._w_hist.value = self.histogram_png()
             n_in = self._hist.count(p["lower"], p["upper"])
             vol_ml = n_in * self._geom.voxel_volume / 1000.0
@@ -493,6 +511,10 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
     def _on_slice(self, change) -> None:
         if not self._updating:
             self._refresh_2d()
+
+    def _on_mouse(self, kind, row, col, event) -> None:
+        if kind == "scroll":  # the wheel steps the slice (with Ctrl or Alt the viewer zooms)
+            step_slice(self._w_slice, event)
 
     def _repr_mimebundle_(self, **kwargs):
         p = self._all_params()

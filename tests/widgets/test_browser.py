@@ -78,21 +78,39 @@ def lab(tmp_path):
         yield {"url": url, "token": token, "root": root, "tmp": tmp_path}
 
 
-# Milliseconds from the Enter key to the first new picture (img src) of each view.
-WATCH_SRC = """() => {
+#: The threshold widget's slice viewer: its canvas (the first one; ipympl lays a second, clear one on top).
+OVERLAY = ".ctkit-threshold-canvas canvas"
+OVERLAY_READY = ("() => { const c = document.querySelector('.ctkit-threshold-canvas canvas');"
+                 " return c !== null && c.width > 0 && [...document.querySelectorAll('img.ctkit-3d-view')]"
+                 ".every(i => i.complete && i.naturalWidth > 0); }")
+
+# Milliseconds from the Enter key to the first new frame of each view: the 3-D picture's img src changes, the
+# slice viewer's canvas pixels differ (a checksum of every 7th byte, each animation frame).
+WATCH_SRC = """(overlaySel) => {
   window.ctkitFrames = {};
   let t0 = null;
-  document.addEventListener("keydown", (e) => { if (e.key === "Enter") t0 = performance.now(); },
-                            {capture: true, once: true});
-  for (const [key, sel] of [["overlay", "img.ctkit-slice-view"], ["3d", "img.ctkit-3d-view"]]) {
-    const img = document.querySelector(sel);
-    const obs = new MutationObserver(() => {
-      if (t0 === null || key in window.ctkitFrames) return;
-      window.ctkitFrames[key] = performance.now() - t0;
-      obs.disconnect();
-    });
-    obs.observe(img, {attributes: true, attributeFilter: ["src"]});
-  }
+  const cv = document.querySelector(overlaySel);
+  const ctx = cv.getContext("2d");
+  const sum = () => { const d = ctx.getImageData(0, 0, cv.width, cv.height).data; let s = 0;
+                      for (let i = 0; i < d.length; i += 7) s = (s * 31 + d[i]) | 0; return s; };
+  document.addEventListener("keydown", (e) => {
+    if (e.key !== "Enter") return;
+    t0 = performance.now();
+    const base = sum();
+    const loop = () => {
+      const t = performance.now() - t0;
+      if (sum() !== base) { window.ctkitFrames.overlay = t; return; }
+      if (t < 20000) requestAnimationFrame(loop);
+    };
+    requestAnimationFrame(loop);
+  }, {capture: true, once: true});
+  const img = document.querySelector("img.ctkit-3d-view");
+  const obs = new MutationObserver(() => {
+    if (t0 === null || "3d" in window.ctkitFrames) return;
+    window.ctkitFrames["3d"] = performance.now() - t0;
+    obs.disconnect();
+  });
+  obs.observe(img, {attributes: true, attributeFilter: ["src"]});
 }"""
 
 
@@ -102,7 +120,7 @@ def _move_slider(page, readout, view3d, overlay, text: str, timeout: float = 20.
     readout.click()
     page.keyboard.press("Control+A")
     page.keyboard.type(text)
-    page.evaluate(WATCH_SRC)
+    page.evaluate(WATCH_SRC, OVERLAY)
     t0 = time.perf_counter()
     page.keyboard.press("Enter")
     seen = {}
@@ -118,6 +136,14 @@ def _move_slider(page, readout, view3d, overlay, text: str, timeout: float = 20.
     return seen
 
 
+def _wait_slice_drawn(overlay, timeout: float = 30.0) -> None:
+    """Wait for the slice viewer's first frame (the slice, not the black figure)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and _pixels(overlay).std() < 10:
+        time.sleep(0.1)
+    assert _pixels(overlay).std() >= 10, "the slice never showed in the slice viewer"
+
+
 def _background_fraction(rgb: np.ndarray) -> float:
     """Share of the scene's white background: a frame drawn from the wrong thread is noise."""
     return float((rgb.min(axis=2) > 245).mean())
@@ -128,12 +154,11 @@ def test_threshold_slider_updates_views_in_jupyterlab(lab):
     with chromium(lab["tmp"] / "chromium-profile") as ctx:
         page = open_in_lab(ctx, lab, "threshold.ipynb")
         view3d = page.locator("img.ctkit-3d-view")
-        overlay = page.locator("img.ctkit-slice-view")
+        overlay = page.locator(OVERLAY).first
         readout = page.locator(".ctkit-threshold-range .widget-readout")
         view3d.wait_for(state="visible", timeout=60_000)
-        page.wait_for_function(
-            "() => [...document.querySelectorAll('img.ctkit-3d-view, img.ctkit-slice-view')]"
-            ".every(i => i.complete && i.naturalWidth > 0)", timeout=30_000)
+        page.wait_for_function(OVERLAY_READY, timeout=30_000)
+        _wait_slice_drawn(overlay)
         assert readout.inner_text().replace(" ", "") == "226–3071"
 
         # 1. the kernel's own routing (main shell with ipykernel 7.4)
@@ -146,8 +171,8 @@ def test_threshold_slider_updates_views_in_jupyterlab(lab):
         for label, t, r in (("kernel routing", times1, report1), ("subshell routing", times2, report2)):
             keys = ("overlay_frame", "3d_frame", "overlay", "3d")
             ms = {k: f"{t[k] * 1000:.0f}" if k in t else "-" for k in keys}
-            print(f"\n{label}: slider -> new slice overlay {ms['overlay_frame']} ms, -> new 3-D view "
-                  f"{ms['3d_frame']} ms (img src in the browser; pixel change seen by polling screenshots: "
+            print(f"\n{label}: slider -> new slice overlay {ms['overlay_frame']} ms (viewer canvas pixels), -> new 3-D "
+                  f"view {ms['3d_frame']} ms (img src; pixel change seen by polling screenshots: "
                   f"{ms['overlay']} / {ms['3d']} ms); callbacks on {r['threads'][-1:]}, render jobs {r['jobs']}")
         assert readout.inner_text().replace(" ", "") == "1300–3071"
         assert (report1["lower"], report2["lower"]) == (900, 1300)

@@ -30,7 +30,7 @@ import pytest
 from tests.widgets._browser import REPO, chromium, free_port, local_only, server, server_env, write_notebook
 from tests.widgets._browser import changed as _changed
 from tests.widgets._browser import pixels as _pixels
-from tests.widgets.test_browser import _background_fraction, _move_slider
+from tests.widgets.test_browser import OVERLAY, OVERLAY_READY, _background_fraction, _move_slider, _wait_slice_drawn
 
 pytestmark = pytest.mark.slow
 
@@ -132,12 +132,11 @@ def test_threshold_slider_updates_views_in_voila(voila, offline_page):
     page = offline_page
     page.goto(f"{voila['url']}/voila/render/threshold.ipynb?token={voila['token']}", timeout=120_000)
     view3d = page.locator("img.ctkit-3d-view")
-    overlay = page.locator("img.ctkit-slice-view")
+    overlay = page.locator(OVERLAY).first
     readout = page.locator(".ctkit-threshold-range .widget-readout")
     view3d.wait_for(state="visible", timeout=60_000)
-    page.wait_for_function(
-        "() => [...document.querySelectorAll('img.ctkit-3d-view, img.ctkit-slice-view')]"
-        ".every(i => i.complete && i.naturalWidth > 0)", timeout=30_000)
+    page.wait_for_function(OVERLAY_READY, timeout=30_000)
+    _wait_slice_drawn(overlay)
     assert readout.inner_text().replace(" ", "") == "226–3071"
     first = _background_fraction(_pixels(view3d))
 
@@ -151,7 +150,7 @@ def test_threshold_slider_updates_views_in_voila(voila, offline_page):
     report2 = _report(page)
     for label, t in (("first move", times1), ("second move", times2)):
         ms = {k: f"{t[k] * 1000:.0f}" if k in t else "-" for k in ("overlay_frame", "3d_frame", "overlay", "3d")}
-        print(f"\nVoila, {label}: slider -> new slice overlay {ms['overlay_frame']} ms, -> new 3-D view "
+        print(f"\nVoila, {label}: slider -> new slice overlay {ms['overlay_frame']} ms (viewer canvas), -> new 3-D view "
               f"{ms['3d_frame']} ms (pixel change seen by polling screenshots: {ms['overlay']} / {ms['3d']} ms); "
               f"callbacks on {report2['threads'][-1:]}, render jobs {report2['jobs']}")
     assert readout.inner_text().replace(" ", "") == "1300–3071"

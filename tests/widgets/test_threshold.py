@@ -14,13 +14,20 @@ from ctkit.errors import InputError, ParameterError
 from widgets._base.scene import MainThreadRunner, Scene
 from widgets.threshold import ThresholdWidget
 
-from ._helpers import changed, control, mime, pixels
+from widgets._base.scene import png_bytes
+
+from ._helpers import changed, control, key, mime, mouse, pixels
 
 pyvista.OFF_SCREEN = True
 
 ORIGIN = (10.0, -20.0, 30.0)
 SPACING = (0.8, 0.8, 1.6)
 CENTRE_IDX = np.array([20.0, 18.0, 10.0])  # (x, y, z) voxel of both balls' centre
+
+
+def shown(w) -> bytes:
+    """PNG of the picture in the slice viewer's large view (what the page's canvas shows, unzoomed)."""
+    return png_bytes(w.slice_viewer.views[0].image.get_array())
 
 
 def balls() -> sitk.Image:
@@ -70,11 +77,11 @@ def test_defaults_and_params_round_trip(widget):
 def test_slider_observers_redraw_and_notify(widget):
     seen = []
     widget.observe(seen.append)
-    overlay, hist, view = widget.overlay_png(), widget.histogram_png(), widget.preview_png()
+    overlay, hist, view = shown(widget), widget.histogram_png(), widget.preview_png()
     control(widget, "ctkit-threshold-range").value = (1000, 3071)  # as the browser sets it
     assert [(c["old"], c["new"]) for c in seen] == [((226, 3071), (1000, 3071))]
     assert seen[0]["owner"] is widget
-    assert changed(overlay, control(widget, "ctkit-slice-view").value) > 0.005
+    assert changed(overlay, shown(widget)) > 0.005
     assert changed(hist, control(widget, "ctkit-histogram").value) > 0.01
     assert changed(view, control(widget, "ctkit-3d-view").value) > 0.01
     assert widget.last_update["preview_range"] == (1000, 3071)
@@ -103,6 +110,32 @@ def test_overlay_and_3d_preview_follow_the_range(widget):
     narrow = coloured(widget.overlay_png())
     widget.set_params(lower=226)
     assert coloured(widget.overlay_png()) > 3 * narrow > 0
+
+
+def test_slice_viewer_window_wheel_and_three_views(widget):
+    """The shared slice viewer: right drag sets the widget's window, the wheel steps the slice, three views
+    show the range in every plane, and the static picture is the viewer's."""
+    css = "ctkit-threshold-canvas"
+    grey = shown(widget)
+    mouse(widget, css, "button_press", 18, 20, button=2, buttons=2)
+    mouse(widget, css, "motion_notify", 5, 40, button=2, buttons=2)  # right and up: wider, higher
+    mouse(widget, css, "button_release", 5, 40, button=2, buttons=0)
+    level, width = widget.get_view()["window"]
+    assert width > 1800.0 and level > 400.0
+    assert changed(grey, shown(widget)) > 0.01
+    assert (widget.lower, widget.upper) == (226, 3071)  # the window is not the range
+    mouse(widget, css, "scroll", 18, 20, step=1)
+    assert widget.get_view()["index"] == 11
+    key(widget, css, "ArrowDown")
+    assert widget.get_view()["index"] == 10
+    widget.slice_viewer.set_panes(3)
+    coronal = widget.slice_viewer.views[1].image.get_array()
+    assert widget.slice_viewer.views[1].plane == "coronal"
+    assert int((coronal[..., 2].astype(int) - coronal[..., 0] > 30).sum()) > 20  # the range is drawn there too
+    widget.set_params(lower=2000)  # nothing in range: the small views follow
+    coronal = widget.slice_viewer.views[1].image.get_array()
+    assert int((coronal[..., 2].astype(int) - coronal[..., 0] > 30).sum()) == 0
+    assert pixels(widget.overlay_png()).shape[1] > 1.4 * pixels(widget.overlay_png()).shape[0]
 
 
 def test_result_is_the_numpy_threshold_at_full_resolution(widget):
@@ -245,11 +278,11 @@ def test_slider_on_another_thread_renders_3d_on_the_main_thread(monkeypatch):
     async def main():
         w = ThresholdWidget(balls())  # built on the main thread, its loop running (as in a cell)
         del render_threads[:], scenes[:]  # count from here on
-        before3d, before2d = w.preview_png(), w.overlay_png()
+        before3d, before2d = w.preview_png(), shown(w)
         t = threading.Thread(target=lambda: setattr(control(w, "ctkit-threshold-range"), "value", (1000, 3071)), name="subshell")
         t.start()
         t.join()
-        overlay_now = control(w, "ctkit-slice-view").value  # drawn on the callback's thread already
+        overlay_now = shown(w)  # drawn on the callback's thread already
         queued = w.last_update["preview_range"]
         await asyncio.sleep(0.01)
         return w, before3d, before2d, overlay_now, queued
