@@ -46,7 +46,13 @@ How it works
    one step beyond each end of a chain of seeds (the next vertebra of a
    spine, extrapolated along the chain and snapped to the thickest bone
    there) and the bone more than ``reach_mm`` along the bone from every seed
-   are background seeds too, so an unseeded neighbour is not swallowed.
+   are background seeds too, so an unseeded neighbour is not swallowed. A
+   chain end whose next bone lies beyond the scan's border gets no such seed;
+   there (with ``facet_cut``) the next disc's plane is extrapolated one disc
+   spacing beyond the end's last disc (:func:`~ctkit.segment.intervertebral.end_planes`)
+   and the bone beyond it outside the end's body (the neighbour's processes
+   reaching into the image, beyond the plane lowered by ``facet_offset_mm``)
+   seeds the background, cut from the end bone by that plane as by a joint.
 6. **Solid labels.** Each label's holes are filled as in 1; a label keeps its
    piece connected to its seeds.
 
@@ -85,7 +91,7 @@ from ._common import (
 )
 from .bonegraph import fill_slice_holes, sheetness, sheetness_at
 from .geodesic import geodesic_labels
-from .intervertebral import disc_planes, plane_barrier
+from .intervertebral import DiscPlane, beyond_plane, chain_order, clear_of_body, disc_planes, end_planes, plane_barrier
 
 __all__ = ["grow_from_seeds", "GrowReport", "fill_slice_holes", "sheetness"]
 
@@ -115,6 +121,10 @@ class GrowReport:
         Wall time.
     disc_planes : int
         Discs whose plane was continued through the facets (``facet_cut``).
+    end_planes : int
+        Chain ends cut by the scan's border whose unseeded neighbour's bone
+        beyond the next disc's plane became background (``auto_background``
+        with ``facet_cut``).
     stages : dict of str to float
         Seconds per stage.
     warnings : tuple of str
@@ -130,6 +140,7 @@ class GrowReport:
     stages: dict = field(default_factory=dict)
     warnings: tuple = ()
     disc_planes: int = 0
+    end_planes: int = 0
 
     def summary(self) -> str:
         """A few lines for a notebook or a log."""
@@ -140,6 +151,9 @@ class GrowReport:
                 "(" + ", ".join(f"{c:.1f}" for c in p) + ") mm" for p in self.background_seeds_mm))
         if self.disc_planes:
             lines.append(f"facets cut along {self.disc_planes} disc plane{'s' if self.disc_planes > 1 else ''}")
+        if self.end_planes:
+            lines.append(f"the bone beyond the next disc past {self.end_planes} chain end{'s' if self.end_planes > 1 else ''} "
+                         "(an unseeded neighbour cut by the scan's border) is background")
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
@@ -341,7 +355,9 @@ def grow_from_seeds(
         background; it also bounds the box the growth runs in.
     auto_background : bool
         Place background seeds one step beyond each end of a chain of seeds
-        (see the module notes) and on bone beyond ``reach_mm``.
+        (see the module notes) and on bone beyond ``reach_mm``; at an end cut
+        by the scan's border, on the bone beyond the next disc's extrapolated
+        plane (with ``facet_cut``).
     work_spacing_mm : float
         Finer volumes are block-averaged (by whole voxels) to about this
         spacing for the competition (on a 512 x 512 x 157 CT of 0.6-0.7 mm
@@ -590,13 +606,34 @@ def grow_from_seeds(
     coarse = np.zeros(hu.shape, label_dtype)
     coarse.ravel()[nodes] = node_label
     planes = []
+    end_bg = []  # end_planes whose far side became background
     if facet_cut and weight > 0 and len(seed_centres) >= 2:
         centres_mm = {k: np.mean(v, axis=0) * h for k, v in seed_centres.items()}
         planes = disc_planes(nodes, bone.shape, h, node_label, centres_mm)
         # the plane is a joint: as costly as a clear joint space (sheetness 200 HU above joint_hu)
         barrier = 1.0 + weight * 200.0 / _JOINT_SCALE_HU
-        if planes and plane_barrier(nodes, bone.shape, h, node_label, node_cost, planes, barrier_cost=barrier,
-                                    background_ends=bg_ends, offset_mm=facet_drop):
+        n_beyond = 0
+        if auto_background and planes:
+            # a chain end with no background seed beyond it (the next bone cut by the scan's border): the bone
+            # beyond the next disc's plane is that unseeded neighbour's, a background source cut off by that plane
+            for ep in end_planes(planes, chain_order(centres_mm), skip=bg_ends):
+                ep = clear_of_body(nodes, bone.shape, h, node_label, ep)
+                extra = beyond_plane(nodes, bone.shape, h, node_label, ep, offset_mm=facet_drop)
+                extra = extra[src_label.ravel()[nodes[extra]] == 0]
+                if extra.size:
+                    end_bg.append(ep)
+                    n_beyond += int(extra.size)
+                    src_flat = np.concatenate([src_flat, extra])
+                    src_lab = np.concatenate([src_lab, np.full(extra.size, -1, np.int32)])
+        raised = planes and plane_barrier(nodes, bone.shape, h, node_label, node_cost, planes,
+                                          barrier_cost=barrier, background_ends=bg_ends, offset_mm=facet_drop)
+        # the end plane is a joint too, for the end bone's own voxels (the background beyond it stays cheap: a
+        # rib leaving the end vertebra there keeps its way to the far background)
+        own = [DiscPlane(ep.lower or ep.upper, ep.lower or ep.upper, ep.point, ep.normal, ep.radius_mm, 0)
+               for ep in end_bg]
+        raised = plane_barrier(nodes, bone.shape, h, node_label, node_cost, own, barrier_cost=barrier,
+                               offset_mm=facet_drop) or raised
+        if raised or n_beyond:
             _dist, node_label = geodesic_labels(nodes, bone.shape, h, src_flat, src_lab, node_cost=node_cost)
             del _dist
             node_label[node_label < 0] = 0
@@ -685,6 +722,7 @@ def grow_from_seeds(
         stages=stages,
         warnings=tuple(warnings_out),
         disc_planes=len(planes),
+        end_planes=len(end_bg),
     )
     return img, rep
 

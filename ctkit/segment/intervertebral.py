@@ -37,7 +37,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["DiscPlane", "disc_planes", "plane_barrier"]
+#: The body of a vertebra reaches past its disc's cut (the 90th percentile of the cut's radius: the ring
+#: apophysis, a tilt of a few degrees) by this many voxels: within the radius plus this margin, bone beyond an
+#: :func:`end_planes` plane is the end bone's body, never its unseeded neighbour's. On the development CT of
+#: :func:`ctkit.data.lumbar_ct` 0, 1, 2 and 3 voxels give T12 (the chain's end at the scan's top) Dice 0.909 for
+#: the preset seeds alike and, with seeds moved 3-6 mm, a worst case of 0.765, 0.814, 0.891 and 0.889.
+BODY_MARGIN_VOXELS = 2.0
+
+__all__ = ["DiscPlane", "disc_planes", "plane_barrier", "end_planes", "beyond_plane", "chain_order", "clear_of_body"]
 
 
 @dataclass(frozen=True)
@@ -72,6 +79,26 @@ def _basis(u: np.ndarray) -> np.ndarray:
     e1 = np.cross(u, helper)
     e1 /= np.linalg.norm(e1)
     return np.stack([e1, np.cross(u, e1)])
+
+
+def chain_order(centres_mm: dict) -> list[int]:
+    """Labels (> 0) of ``centres_mm`` ordered along the principal axis of their centres (a spine's chain).
+
+    The sense of the axis is that of its singular vector (either end may come first).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> order = chain_order({1: np.array([0.0, 0, 0]), 2: np.array([30.0, 1, 0]), 3: np.array([-30.0, 0, 1])})
+    >>> order in ([3, 1, 2], [2, 1, 3])
+    True
+    """
+    keys = sorted(k for k in centres_mm if k > 0)
+    if len(keys) < 2:
+        return keys
+    c = np.array([centres_mm[k] for k in keys], float)
+    axis = np.linalg.svd(c - c.mean(axis=0))[2][0]
+    return [keys[i] for i in np.argsort((c - c.mean(axis=0)) @ axis)]
 
 
 def disc_planes(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray, centres_mm: dict) -> list[DiscPlane]:
@@ -116,12 +143,9 @@ def disc_planes(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray, c
     ((1, 2), 10.0, [1.0, 0.0, 0.0])
     """
     h = np.asarray(spacing_zyx, float)
-    keys = sorted(k for k in centres_mm if k > 0)
-    if len(keys) < 2:
+    order = chain_order(centres_mm)
+    if len(order) < 2:
         return []
-    c = np.array([centres_mm[k] for k in keys], float)
-    axis = np.linalg.svd(c - c.mean(axis=0))[2][0]
-    order = [keys[i] for i in np.argsort((c - c.mean(axis=0)) @ axis)]
     shape = tuple(int(v) for v in shape)
     hb = float(h.max())
     out = []
@@ -218,3 +242,132 @@ def plane_barrier(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray,
         node_cost[out] = np.maximum(node_cost[out], target)
         raised += int(out.size)
     return raised
+
+
+def end_planes(planes, order, skip=frozenset()) -> list[DiscPlane]:
+    """The next disc's plane beyond each end of a chain of disc planes: where an unseeded neighbour begins.
+
+    A chain of seeded vertebrae cut by the scan's border (the first or last
+    vertebra of the scan seeded, the next one only partly in the image) has no
+    seed beyond its end, and its end vertebra takes the neighbour's bone in
+    the image (a thoracic vertebra's inferior articular and spinous processes
+    reach down behind the one below). The disc beyond the end lies one disc
+    spacing further along the chain: the plane of the end's last disc moved
+    along its normal by the distance between the last two disc planes (mm,
+    measured on the planes, not the clicks, so a few mm of jitter in the seeds
+    does not move it), keeping its normal and radius.
+
+    Parameters
+    ----------
+    planes : list of DiscPlane
+        :func:`disc_planes`, in chain order.
+    order : list of int
+        The chain's labels in order (:func:`chain_order`): a plane is
+        extrapolated only beyond a label at an end of it whose own disc plane
+        and its neighbour's were both found.
+    skip : set of int
+        End labels to leave alone (a background seed lies beyond them).
+
+    Returns
+    -------
+    list of DiscPlane
+        For the upper end, ``DiscPlane(lower=end, upper=0, ...)`` with the
+        normal pointing away from the chain; for the lower end,
+        ``DiscPlane(lower=0, upper=end, ...)`` with the normal pointing into
+        the chain. Ends whose last two planes are not consecutive get none.
+
+    Examples
+    --------
+    Discs at z = 10 and 40 mm between labels 1-2 and 2-3: the next one beyond
+    label 3 lies at z = 70 mm, beyond label 1 at z = -20 mm.
+
+    >>> import numpy as np
+    >>> n = np.array([1.0, 0, 0])
+    >>> a = DiscPlane(1, 2, np.array([10.0, 0, 0]), n, 20.0, 50); b = DiscPlane(2, 3, np.array([40.0, 0, 0]), n, 20.0, 50)
+    >>> [(p.lower, p.upper, float(p.point[0])) for p in end_planes([a, b], [1, 2, 3])]
+    [(0, 1, -20.0), (3, 0, 70.0)]
+    """
+    out = []
+    if len(planes) < 2 or len(order) < 3:
+        return out
+    first, second = planes[0], planes[1]
+    if first.lower == order[0] and first.upper == second.lower and first.lower not in skip:
+        n = first.normal + second.normal
+        n /= np.linalg.norm(n)
+        step = float((second.point - first.point) @ n)
+        if step > 0:
+            out.append(DiscPlane(0, first.lower, first.point - step * n, n, first.radius_mm, 0))
+    last, prev = planes[-1], planes[-2]
+    if last.upper == order[-1] and prev.upper == last.lower and last.upper not in skip:
+        n = last.normal + prev.normal
+        n /= np.linalg.norm(n)
+        step = float((last.point - prev.point) @ n)
+        if step > 0:
+            out.append(DiscPlane(last.upper, 0, last.point + step * n, n, last.radius_mm, 0))
+    return out
+
+
+def beyond_plane(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray, plane: DiscPlane, *,
+                 offset_mm: float = 0.0, reach: float = 2.0) -> np.ndarray:
+    """Positions in ``nodes`` of the bone beyond an :func:`end_planes` plane: the unseeded neighbour's part.
+
+    Beyond means on the side of the plane's label 0, more than half a voxel
+    step from the plane within its disc's radius plus one voxel; outside that
+    radius (the posterior elements and the sides), more than half a step
+    beyond the plane moved by ``offset_mm`` (mm) towards ``lower`` (the facet
+    overlap, as in :func:`plane_barrier`), and closer than ``reach`` times the
+    radius plus 50 mm to the plane's centre. Only voxels of the end label or
+    of label 0 (``node_label``, a first competition) count.
+    """
+    h = np.asarray(spacing_zyx, float)
+    coords = (np.stack(np.unravel_index(nodes, tuple(shape)), axis=1) * h[None, :]).astype(np.float32)
+    sign = 1.0 if plane.upper == 0 else -1.0  # towards label 0 along the normal
+    end = plane.lower if plane.upper == 0 else plane.upper
+    off = (coords @ plane.normal.astype(np.float32) - np.float32(plane.point @ plane.normal)) * np.float32(sign)
+    r = np.linalg.norm(coords - plane.point[None, :].astype(np.float32)
+                       - (off * np.float32(sign))[:, None] * plane.normal[None, :].astype(np.float32), axis=1)
+    half_step = 0.5 * float(np.abs(plane.normal) @ h)
+    in_disc = r <= plane.radius_mm + BODY_MARGIN_VOXELS * float(h.max())
+    # beyond the disc the cut lies offset_mm towards lower: on the chain's side at the upper end, beyond it at the lower
+    drop = offset_mm if plane.upper == 0 else -offset_mm
+    mine = (node_label == end) | (node_label == 0)
+    return np.flatnonzero(mine & ~in_disc & (off > half_step - drop) & (r < reach * plane.radius_mm + 50.0))
+
+
+def clear_of_body(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray, plane: DiscPlane) -> DiscPlane:
+    """An :func:`end_planes` plane moved away from the chain until the end bone's body lies behind it.
+
+    The next disc beyond a chain's end cannot cut the end vertebra's body:
+    where the end label's bone (``node_label``, a first competition) within
+    the disc's radius reaches beyond the plane (an extrapolation a few mm off,
+    a taller vertebra), the plane moves along its normal to the farthest such
+    voxel plus half a voxel step.
+
+    Examples
+    --------
+    A body of label 1 up to z = 12 mm, the plane at z = 10 mm: it moves to z = 12.5 mm.
+
+    >>> import numpy as np
+    >>> m = np.zeros((16, 5, 5), bool); m[2:13] = True
+    >>> nodes = np.flatnonzero(m); lab = np.ones(nodes.size, int)
+    >>> p = clear_of_body(nodes, m.shape, (1.0, 1.0, 1.0), lab, DiscPlane(1, 0, np.array([10.0, 2, 2]), np.array([1.0, 0, 0]), 5.0, 0))
+    >>> float(p.point[0])
+    12.5
+    """
+    h = np.asarray(spacing_zyx, float)
+    end = plane.lower if plane.upper == 0 else plane.upper
+    sel = np.flatnonzero(node_label == end)
+    if sel.size == 0:
+        return plane
+    coords = np.stack(np.unravel_index(nodes[sel], tuple(shape)), axis=1) * h[None, :]
+    sign = 1.0 if plane.upper == 0 else -1.0  # towards label 0 along the normal
+    rel = coords - plane.point[None, :]
+    off = rel @ plane.normal
+    r = np.linalg.norm(rel - off[:, None] * plane.normal[None, :], axis=1)
+    off = off[r <= plane.radius_mm + BODY_MARGIN_VOXELS * float(h.max())] * sign
+    half_step = 0.5 * float(np.abs(plane.normal) @ h)
+    if off.size == 0 or off.max() <= -half_step:
+        return plane
+    shift = float(off.max()) + half_step
+    return DiscPlane(plane.lower, plane.upper, plane.point + sign * shift * plane.normal, plane.normal,
+                     plane.radius_mm, plane.n_voxels)

@@ -303,3 +303,50 @@ def test_plane_barrier_raises_the_planes_bone_beyond_the_disc_and_the_background
         arch = (y < 6) & on_plane
         assert n == np.count_nonzero(cost > 1) and (cost[~on_plane] == 1).all()
         assert (cost[arch] == 9.0).all() == raised_bg
+
+
+def _spine_cut_by_the_image():
+    """Three 'vertebrae' along z and the bottom of a fourth's articular processes at the image's top.
+
+    Each vertebra: a body (z 2-12 + 14 i), a disc (50 HU) above it, pedicles behind and an articular column
+    (y 4-7) from 3 mm below the middle of its lower disc to 3 mm below the middle of its upper one; the
+    image ends at z = 44, in the disc above the third, so of the fourth only its column's bottom (z 39-44)
+    is in the image, touching the third's column.
+    """
+    a = np.full((44, 26, 20), -100, np.int16)  # z, y (0 posterior), x
+    for i in range(4):
+        a[2 + 14 * i:12 + 14 * i, 10:22, 4:16] = 400
+        a[12 + 14 * i:16 + 14 * i, 10:22, 4:16] = 50
+        a[5 + 14 * i:8 + 14 * i, 4:10, 6:14] = 400
+        a[max(14 * i - 3, 0):11 + 14 * i, 4:7, 6:14] = 400
+    return array_to_image(a)
+
+
+def test_chain_end_cut_by_the_image_leaves_the_unseeded_neighbours_processes_to_the_background():
+    seeds = [Sphere((10.0, 16.0, 7.0 + 14 * i), 2.0, i + 1) for i in range(3)]
+    kw = dict(work_spacing_mm=1.0, joint_sigma_mm=1.0)
+    lab, rep = grow_from_seeds(_spine_cut_by_the_image(), seeds, return_report=True, **kw)
+    lab = sitk.GetArrayFromImage(lab)
+    assert rep.end_planes == 1 and rep.background_seeds_mm == () and "chain end" in rep.summary()
+    # the next disc's middle, one spacing (14 mm) above z = 28: z = 42, the cut 3 mm below it
+    assert (lab[39:44, 4:7, 6:14] == 0).all() and (lab[25:39, 4:7, 6:14] == 3).all()
+    assert (lab[30:40, 10:22, 4:16] == 3).all()  # the end's body is whole
+    lab0 = sitk.GetArrayFromImage(grow_from_seeds(_spine_cut_by_the_image(), seeds, auto_background=False, **kw))
+    assert (lab0[39:44, 4:7, 6:14] == 3).all()  # without it the end vertebra takes them
+
+
+def test_end_planes_and_clear_of_body():
+    from ctkit.segment.intervertebral import DiscPlane, clear_of_body, end_planes
+
+    n = np.array([1.0, 0, 0])
+    a, b = DiscPlane(1, 2, np.array([10.0, 0, 0]), n, 20.0, 50), DiscPlane(2, 3, np.array([40.0, 0, 0]), n, 20.0, 50)
+    assert [(p.lower, p.upper, float(p.point[0])) for p in end_planes([a, b], [1, 2, 3])] == [(0, 1, -20.0), (3, 0, 70.0)]
+    assert [p.upper for p in end_planes([a, b], [1, 2, 3], skip={1})] == [0]
+    # label 4 lies beyond the last plane: no plane is extrapolated past 3, which is not the chain's end
+    assert [(p.lower, p.upper) for p in end_planes([a, b], [1, 2, 3, 4])] == [(0, 1)]
+    assert end_planes([a], [1, 2]) == []
+    # the extrapolated plane at z = 70 cuts label 3's body (up to z = 74 here): it moves to just beyond it
+    m = np.zeros((80, 3, 3), bool); m[45:75] = True
+    nodes = np.flatnonzero(m)
+    top = clear_of_body(nodes, m.shape, (1.0, 1.0, 1.0), np.full(nodes.size, 3), end_planes([a, b], [1, 2, 3])[1])
+    assert float(top.point[0]) == 74.5 and top.lower == 3 and top.upper == 0
