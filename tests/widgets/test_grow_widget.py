@@ -196,9 +196,10 @@ def test_bad_parameters_name_what_is_wrong(widget):
     with pytest.raises(ParameterError, match="background"):
         w.run()
     assert w.get_params()["segment__joint_weight"] == 4.0  # nothing changed
-    # a control given a bad value shows the error and goes back
-    control(w, "ctkit-grow-fill-hu").value = 900.0
-    assert "fill_hu" in control(w, "ctkit-grow-error").value and control(w, "ctkit-grow-fill-hu").value == 40.0
+    # a control given a bad value says why and goes back
+    control(w, "ctkit-grow-fill-hu").value = 900.0  # the interior typed above the bone threshold
+    assert "interior 900 HU is above bone (130 HU)" in control(w, "ctkit-grow-hu-message").value
+    assert control(w, "ctkit-grow-fill-hu").value == 40.0 and w.get_params()["segment__fill_hu"] == 40.0
     # the library's errors come back in the error line from the button
     w.set_params(segment__seeds=[[1000.0, 0.0, 0.0, 2.0, 1]])  # outside the image
     control(w, "ctkit-grow-run").click()
@@ -208,6 +209,27 @@ def test_bad_parameters_name_what_is_wrong(widget):
     control(w, "ctkit-grow-new-name").value = "middle"
     control(w, "ctkit-grow-add-label").click()
     assert w.labels[3] == "middle" and w.get_view()["label"] == 3
+
+
+def test_hu_range_sets_both_thresholds(widget):
+    """The HU range (slider, typed bounds, fine mode) is fill_hu .. lower_hu; set_params moves it."""
+    w = widget
+    hu = control(w, "ctkit-grow-hu")
+    assert hu.value == (40.0, 130.0) and control(w, "ctkit-grow-fill-hu").description == "interior"
+    seen = []
+    w.observe(lambda ch: seen.append(ch["name"]))
+    hu.value = (60.0, 250.0)  # as the browser sets it
+    p = w.get_params()
+    assert (p["segment__fill_hu"], p["segment__lower_hu"]) == (60.0, 250.0) and seen == ["params"]
+    control(w, "ctkit-grow-lower-hu").value = 300.0  # typed bone threshold
+    assert w.get_params()["segment__lower_hu"] == 300.0 and hu.value == (60.0, 300.0)
+    control(w, "ctkit-grow-hu-fine").value = True
+    fine = control(w, "ctkit-grow-hu-fine-upper")
+    assert fine.description == "bone (fine)" and (fine.min, fine.max) == (200.0, 400.0)
+    fine.value = 310.0
+    assert w.get_params()["segment__lower_hu"] == 310.0
+    w.set_params(segment__lower_hu=180.0, segment__fill_hu=20.5)  # from code: the controls follow
+    assert hu.value == (20.5, 180.0) and control(w, "ctkit-grow-fill-hu").value == 20.5
 
 
 def test_cancel_stops_the_run_and_keeps_the_last_labels(widget):

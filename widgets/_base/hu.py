@@ -52,6 +52,10 @@ class HURange:
         Whole HU (int sliders and entries) or real values (1-HU slider steps).
     slider_px : int
         Width of the whole-range slider in pixels.
+    bound_names : (str, str)
+        What the two bounds are called in their entries, fine sliders and
+        messages (default ``("lower", "upper")``; e.g. ``("interior", "bone")``
+        where the bounds are two thresholds of another meaning).
 
     Attributes
     ----------
@@ -85,9 +89,15 @@ class HURange:
     """
 
     def __init__(self, value, *, limits, description: str = "HU range", css_class: str = "ctkit-hu-range",
-                 integer: bool = True, slider_px: int = 640):
+                 integer: bool = True, slider_px: int = 640, bound_names=("lower", "upper")):
         ipw = require_ipywidgets()
         self.integer = bool(integer)
+        self.bound_names = tuple(str(n) for n in bound_names)
+        if len(self.bound_names) != 2:
+            from ctkit.errors import ParameterError
+
+            raise ParameterError(f"bound_names must be two names, got {bound_names!r}")
+        first, second = self.bound_names
         self._tls = threading.local()
         self._lock = threading.RLock()
         lo, hi = (self._num(v) for v in limits)
@@ -99,18 +109,20 @@ class HURange:
         fmt = {} if self.integer else {"readout_format": ".0f"}
         self.slider = Range(min=lo, max=hi, value=(lower, upper), step=1, description=description,
                             continuous_update=True, layout=ipw.Layout(width=f"{int(slider_px)}px"), **fmt)
-        narrow = {"description_width": "44px"}
-        self.lower_text = Text(value=lower, description="lower", style=narrow, layout=ipw.Layout(width="140px"),
-                               tooltip="type the lower bound (HU), then Enter")
-        self.upper_text = Text(value=upper, description="upper", style=narrow, layout=ipw.Layout(width="140px"),
-                               tooltip="type the upper bound (HU), then Enter")
+        label_px = max(44, 8 * max(len(first), len(second)))  # the names' labels are never cut
+        narrow = {"description_width": f"{label_px}px"}
+        entry = ipw.Layout(width=f"{96 + label_px}px")
+        self.lower_text = Text(value=lower, description=first, style=narrow, layout=entry,
+                               tooltip=f"type the {first} bound (HU), then Enter")
+        self.upper_text = Text(value=upper, description=second, style=narrow, layout=ipw.Layout(width=entry.width),
+                               tooltip=f"type the {second} bound (HU), then Enter")
         self.fine = ipw.ToggleButton(value=False, description="fine", icon="search-plus",
                                      tooltip=f"fine mode: one slider per bound, ±{FINE_SPAN} HU around it in 1-HU steps",
                                      layout=ipw.Layout(width="76px"))
-        wide = {"description_width": "80px"}
-        self.fine_lower = Slider(min=lo, max=hi, value=lower, step=1, description="lower (fine)", style=wide,
+        wide = {"description_width": f"{max(80, 8 * max(len(first), len(second)) + 40)}px"}
+        self.fine_lower = Slider(min=lo, max=hi, value=lower, step=1, description=f"{first} (fine)", style=wide,
                                  continuous_update=True, layout=ipw.Layout(width=f"{int(slider_px)}px"), **fmt)
-        self.fine_upper = Slider(min=lo, max=hi, value=upper, step=1, description="upper (fine)", style=wide,
+        self.fine_upper = Slider(min=lo, max=hi, value=upper, step=1, description=f"{second} (fine)", style=wide,
                                  continuous_update=True, layout=ipw.Layout(width=f"{int(slider_px)}px"), **fmt)
         self.message = ipw.HTML()
         self.slider.add_class(css_class)
@@ -214,7 +226,7 @@ class HURange:
         with self._lock:
             value = list(self.slider.value)
             lo, hi = self.slider.min, self.slider.max
-            name = ("lower", "upper")[i]
+            name = self.bound_names[i]
             try:
                 v = self._num(typed)
                 ok = math.isfinite(float(typed))
@@ -226,7 +238,7 @@ class HURange:
             elif not lo <= v <= hi:
                 why = f"{name} {typed:g} {unit} is outside {lo:g}..{hi:g} {unit}; type a value in that range"
             elif (i == 0 and v > value[1]) or (i == 1 and v < value[0]):
-                other = ("upper", "lower")[i]
+                other = self.bound_names[1 - i]
                 why = f"{name} {typed:g} {unit} is {'above' if i == 0 else 'below'} {other} ({value[1 - i]:g} {unit})"
             else:
                 why = ""

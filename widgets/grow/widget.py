@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import html
 import logging
+import math
 import textwrap
 import time
 import warnings
@@ -23,6 +24,7 @@ from .._base.slices import SliceViewer
 from .._base.checks import check_known, check_positive
 from .._base.controls import close_all, flow, widen_to
 from .._base.deps import require_ipywidgets
+from .._base.hu import HURange
 from .._base.jobs import JobWidget, classed
 from .._base.params import PipelineParams
 from .._base.pictures import mime_bundle, text_png, tiles_png
@@ -83,6 +85,9 @@ class GrowWidget(GrowViews, PipelineParams, SliceParams, JobWidget):
     seeded bone in a background thread with a progress bar ("Cancel" stops
     it at its next progress report and keeps the previous labels); the
     labels are then drawn over the slices in their colours and shown in 3-D.
+    The two HU thresholds are one range control (:class:`~widgets._base.hu.HURange`:
+    a slider, typed values and a fine mode): from ``fill_hu`` (the interior
+    that fills in) to ``lower_hu`` (bone), which the slider never lets cross.
     Its parameters are those of the pipeline's ``segment.method = "grow"``:
     :meth:`get_params` returns them under the pipeline's names, so
     ``Pipeline(ct).set_params(**w.get_params())`` grows the same labels.
@@ -191,11 +196,20 @@ class GrowWidget(GrowViews, PipelineParams, SliceParams, JobWidget):
         self._ready = False
 
         st = {"description_width": "120px"}
+        # the two HU thresholds are one range: the interior fill (fill_hu) up to the bone (lower_hu), never crossed
+        vmin, vmax = float(self._arr.min()), float(self._arr.max())
+        limits = (math.floor(min(vmin, -1024.0)), math.ceil(max(vmax, 3071.0)))
+        self._hu = HURange((self._params["fill_hu"], self._params["lower_hu"]), limits=limits,
+                           description="HU range", css_class="ctkit-grow-hu", integer=False, slider_px=560,
+                           bound_names=("interior", "bone"))
+        self._hu.slider.tooltip = (f"from interior: {PARAMS['segment']['fill_hu'].help}; from bone: "
+                                   f"{PARAMS['segment']['lower_hu'].help}")
+        self._hu.lower_text.add_class("ctkit-grow-fill-hu")  # the typed thresholds keep their selectors
+        self._hu.upper_text.add_class("ctkit-grow-lower-hu")
+        self._hu.lower_text.tooltip = PARAMS["segment"]["fill_hu"].help
+        self._hu.upper_text.tooltip = PARAMS["segment"]["lower_hu"].help
+        self._hu.slider.observe(self._on_hu, names="value")
         self._w = {
-            "lower_hu": ipw.FloatText(description="bone (HU)", style=st, layout=ipw.Layout(width="230px"),
-                                      tooltip=PARAMS["segment"]["lower_hu"].help),
-            "fill_hu": ipw.FloatText(description="interior (HU)", style=st, layout=ipw.Layout(width="230px"),
-                                     tooltip=PARAMS["segment"]["fill_hu"].help),
             "joint_weight": ipw.BoundedFloatText(min=0.0, max=1e6, step=0.5, description="joint cost", style=st,
                                                  layout=ipw.Layout(width="230px"),
                                                  tooltip=PARAMS["segment"]["joint_weight"].help),
@@ -251,10 +265,10 @@ class GrowWidget(GrowViews, PipelineParams, SliceParams, JobWidget):
         views = flow([ipw.VBox([self._canvas.panel, self._w_plane, self._w_slice]), self._scene.widget])
         seed_box = ipw.VBox([ipw.HBox([self._w_label, self._w_new_name, self._w_new]), self._w_radius,
                              self._w_seeds, ipw.HBox([self._w_undo, self._w_remove])])
-        param_box = ipw.VBox([self._w[k] for k in GROW_PARAMS])
+        param_box = ipw.VBox([self._w[k] for k in ("joint_weight", "reach_mm")])
         run_box = ipw.HBox([self._w_run, self._w_cancel, self._w_progress])
-        self.widget = ipw.VBox([views, flow([seed_box, param_box], grow_min="240px"), run_box, self._w_status, self._w_error,
-                                self._w_legend])
+        self.widget = ipw.VBox([views, self._hu.widget, flow([seed_box, param_box], grow_min="240px"), run_box,
+                                self._w_status, self._w_error, self._w_legend])
         self.widget.add_class("ctkit-grow")
 
         self._sync_labels()
@@ -546,6 +560,7 @@ class GrowWidget(GrowViews, PipelineParams, SliceParams, JobWidget):
         """Controls follow the parameters (called quietly)."""
         for key, w in self._w.items():
             w.value = float(self._params[key])
+        self._hu.set((float(self._params["fill_hu"]), float(self._params["lower_hu"])))
         self._sync_seed_list()
         self._sync_undo()
 
@@ -667,6 +682,18 @@ class GrowWidget(GrowViews, PipelineParams, SliceParams, JobWidget):
         self.add_label(self._w_new_name.value)
         with self._quiet():
             self._w_new_name.value = ""
+
+    def _on_hu(self, change) -> None:
+        """The HU range moved (slider, typed bound or fine slider): both thresholds at once."""
+        if self._updating:
+            return
+        fill, lower = change["new"]
+        try:
+            self.set_params(segment__fill_hu=float(fill), segment__lower_hu=float(lower))
+        except CTKitError as exc:
+            with self._lock, self._quiet():
+                self._sync()
+            self._show_error(exc)
 
     def _remove_selected(self) -> None:
         if self._selected is not None:
