@@ -37,7 +37,7 @@ from ._base.slices import SliceViewer
 from ._base.checks import check_positive, check_window
 from ._base.controls import QuietControls, close_all, flow, widen_to
 from ._base.deps import require_ipywidgets
-from ._base.pictures import mime_bundle
+from ._base.pictures import mime_bundle, text_png, tiles_png
 from .edit_tools import EditTools
 
 __all__ = ["EditWidget", "SliceCanvas", "slice_rgb", "plane_to_index", "index_to_plane"]
@@ -493,9 +493,23 @@ class EditWidget(EditTools, SliceParams, QuietControls):
         del view
         return slice_rgb(grey, lab, opacity=self._opacity)
 
-    def png(self) -> bytes:
-        """PNG of the slice view."""
+    def slice_png(self) -> bytes:
+        """PNG of the slice view (as zoomed, windowed and laid out in the page)."""
         return self._canvas.png()
+
+    def png(self) -> bytes:
+        """One static picture, laid out as the widget: the slice view, the 3-D view of the label below it
+        (once the label has had voxels) and the 3-D view's line (label, triangles)."""
+        import re
+
+        with self._lock:
+            rows = [[self.slice_png()]]
+            if self._scene.actor("label") is not None:
+                rows.append([self.surface_png()])
+            info = re.sub(r"<[^>]+>", "", self._w_3d_info.value).strip()
+        if info:
+            rows.append([text_png(info, max(int(self._canvas.figure.bbox.width), 6 * len(info) + 12))])
+        return tiles_png(rows)
 
     def refresh(self) -> None:
         """Redraw the slice."""

@@ -66,7 +66,7 @@ def test_params_round_trip(widget):
 def test_mouse_stroke_paints_a_disc_track_in_the_slice(widget):
     seen = []
     widget.observe(seen.append)
-    before_png = widget.png()
+    before_png = widget.slice_png()
     widget.set_params(index=3)
     send(widget, "button_press", 15.0, 12.0)
     send(widget, "motion_notify", 15.0, 20.0)
@@ -88,7 +88,7 @@ def test_mouse_stroke_paints_a_disc_track_in_the_slice(widget):
     assert {s["op"] for s in widget.log.steps} == {"paint"}
     assert widget.can_undo and not widget.can_redo
     widget.set_params(index=3)
-    assert (np.abs(pixels(before_png) - pixels(widget.png())).max(axis=2) > 24).mean() > 0.01
+    assert (np.abs(pixels(before_png) - pixels(widget.slice_png())).max(axis=2) > 24).mean() > 0.01
 
 
 def test_log_replay_reproduces_the_result(widget, tmp_path):
@@ -225,7 +225,9 @@ def test_static_png_and_no_display(monkeypatch):
         assert shown == []
         bundle = mime(w)
         png = base64.b64decode(bundle["image/png"])
-        assert pixels(png).shape[:2] == (150, 150)
+        rgb = pixels(png)
+        assert rgb.shape[0] > 150 and rgb.shape[1] >= 150  # the slice, the 3-D view's line below it
+        np.testing.assert_array_equal(rgb[:150, :150], pixels(w.slice_png()))
         assert "application/vnd.jupyter.widget-view+json" in bundle
         assert bundle["text/plain"] == "EditWidget(label=1, radius_mm=2, edits=0)"
     finally:
@@ -375,6 +377,11 @@ def test_3d_view_of_the_label_follows_the_edits(widget):
     widget.set_params(brush="ball", radius_mm=4.0)
     widget.paint(world(20, 15, 4))
     assert (np.abs(pixels(widget.surface_png()) - rgb).max(axis=2) > 24).mean() > 0.002  # grown in 3-D
+    # the static picture (exported notebooks, reports) holds the 3-D view under the slice, as the widget does
+    still = pixels(widget.png())
+    view3d = pixels(widget.surface_png())
+    top = pixels(widget.slice_png()).shape[0]
+    np.testing.assert_array_equal(still[top:top + view3d.shape[0], :view3d.shape[1]], view3d)
     widget.undo()
     widget.undo()
     assert widget.last_update["triangles"] == 0 and "no voxel" in control(widget, "ctkit-edit-3d-info").value
