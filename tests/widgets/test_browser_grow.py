@@ -90,3 +90,19 @@ def test_click_two_seeds_and_grow_them_in_jupyterlab(lab):  # noqa: F811 - the f
             time.sleep(0.1)
         assert _changed(before, _pixels(canvas)) > 0.05
         print(f"\nRun -> labels grown (background thread, read from the kernel): {grown_s:.1f} s")
+
+        # the bone threshold typed into the HU range reaches the kernel; the labels are then out of date
+        entry = page.locator(".ctkit-grow-lower-hu input")
+        entry.fill("400")
+        entry.press("Enter")
+        end, p = time.monotonic() + 20, None
+        while time.monotonic() < end:
+            p = json.loads(page.evaluate(KERNEL_EXEC, "import json; print(json.dumps(w.get_params()))"))
+            if p["segment__lower_hu"] == 400.0:
+                break
+            time.sleep(0.2)
+        assert p["segment__lower_hu"] == 400.0 and p["segment__fill_hu"] == 40.0, p
+        page.locator(".ctkit-grow-status", has_text="changed since").wait_for(timeout=20_000)
+        readout = page.locator(".ctkit-grow-hu .widget-readout").inner_text().replace(" ", "")
+        assert readout == "40–400", readout
+        print(f"typed bone threshold 400 HU -> kernel and slider ({readout})")
