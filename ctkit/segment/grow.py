@@ -36,7 +36,9 @@ How it works
    of the chain and continued through the posterior elements and sideways
    (:mod:`ctkit.segment.intervertebral`: the facet joints lie behind their
    disc, at about its level, the upper vertebra's inferior processes reaching
-   down past it: beyond the disc the plane is lowered by ``facet_offset_mm``);
+   down past it: beyond the disc the plane is lowered by ``facet_offset_mm``,
+   and its normal leans halfway towards its neighbouring discs' normals: a
+   wedge-shaped disc's own tilt, continued backwards, would climb into an arch);
    the bone of the two labels on that plane beyond
    the disc costs as much as a clear joint space (at a chain's end with a
    background seed beyond it, the background's bone on the plane too: it
@@ -91,7 +93,9 @@ from ._common import (
 )
 from .bonegraph import fill_slice_holes, sheetness, sheetness_at
 from .geodesic import geodesic_labels
-from .intervertebral import DiscPlane, beyond_plane, chain_order, clear_of_body, disc_planes, end_planes, plane_barrier
+from .intervertebral import (
+    DiscPlane, beyond_plane, chain_order, clear_of_body, disc_planes, end_planes, plane_barrier, smooth_normals,
+)
 
 __all__ = ["grow_from_seeds", "GrowReport", "fill_slice_holes", "sheetness"]
 
@@ -625,7 +629,9 @@ def grow_from_seeds(
                     n_beyond += int(extra.size)
                     src_flat = np.concatenate([src_flat, extra])
                     src_lab = np.concatenate([src_lab, np.full(extra.size, -1, np.int32)])
-        raised = planes and plane_barrier(nodes, bone.shape, h, node_label, node_cost, planes,
+        # continued through the facets, each plane leans towards its neighbours (the column's axis, not one
+        # disc's wedge)
+        raised = planes and plane_barrier(nodes, bone.shape, h, node_label, node_cost, smooth_normals(planes),
                                           barrier_cost=barrier, background_ends=bg_ends, offset_mm=facet_drop)
         # the end plane is a joint too, for the end bone's own voxels (the background beyond it stays cheap: a
         # rib leaving the end vertebra there keeps its way to the far background)

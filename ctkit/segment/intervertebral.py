@@ -44,7 +44,7 @@ import numpy as np
 #: the preset seeds alike and, with seeds moved 3-6 mm, a worst case of 0.765, 0.814, 0.891 and 0.889.
 BODY_MARGIN_VOXELS = 2.0
 
-__all__ = ["DiscPlane", "disc_planes", "plane_barrier", "end_planes", "beyond_plane", "chain_order", "clear_of_body"]
+__all__ = ["DiscPlane", "disc_planes", "plane_barrier", "end_planes", "beyond_plane", "chain_order", "clear_of_body", "smooth_normals"]
 
 
 @dataclass(frozen=True)
@@ -371,3 +371,42 @@ def clear_of_body(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray,
     shift = float(off.max()) + half_step
     return DiscPlane(plane.lower, plane.upper, plane.point + sign * shift * plane.normal, plane.normal,
                      plane.radius_mm, plane.n_voxels)
+
+
+#: Weight of each neighbouring disc's normal in the normal of a disc plane's continuation through the facets
+#: (:func:`smooth_normals`). On the development CT of :func:`ctkit.data.lumbar_ct` (a sweep of 0, 0.25, 0.5,
+#: 0.75, 1 and 2, facet_offset_mm 3): L5's Dice / mean surface distance 0.870 / 1.30 mm with 0, 0.879 / 1.25,
+#: 0.884 / 1.20, 0.883 / 1.22, 0.882 / 1.22 and 0.854 / 1.60 mm; L4's 0.72, 0.74, 0.76, 0.77, 0.78, 0.83 mm;
+#: L3-T12 within 0.04 mm; with seeds moved 3-6 mm the worst Dice 0.825 with 0, 0.845 with 0.5.
+NEIGHBOUR_NORMAL_WEIGHT = 0.5
+
+
+def smooth_normals(planes, weight: float = NEIGHBOUR_NORMAL_WEIGHT) -> list[DiscPlane]:
+    """Disc planes whose normals lean towards their neighbours' (the local axis of the spine).
+
+    A disc's fitted mid-plane follows its endplates, and a wedge-shaped disc
+    (the lumbosacral one is tilted by about 45 degrees against L4/L5's 17)
+    continued 30-50 mm backwards to the facets climbs or drops by tens of mm
+    there, into the arch of one of the two vertebrae. The facets follow the
+    column's axis rather than one disc's wedge: for the continuation through
+    them each plane's normal becomes its own plus ``weight`` times that of
+    each neighbouring plane of the chain (sharing a label with it),
+    normalised; points and radii are kept.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> a = DiscPlane(1, 2, np.zeros(3), np.array([1.0, 0, 0]), 20.0, 50)
+    >>> b = DiscPlane(2, 3, np.array([30.0, 0, 0]), np.array([0.6, 0.8, 0]), 20.0, 50)
+    >>> [np.round(p.normal, 3).tolist() for p in smooth_normals([a, b], 1.0)]
+    [[0.894, 0.447, 0.0], [0.894, 0.447, 0.0]]
+    """
+    out = []
+    for i, p in enumerate(planes):
+        n = np.array(p.normal, float)
+        for j in (i - 1, i + 1):
+            if 0 <= j < len(planes) and (planes[j].upper == p.lower or planes[j].lower == p.upper):
+                n = n + weight * planes[j].normal
+        n /= np.linalg.norm(n)
+        out.append(DiscPlane(p.lower, p.upper, p.point, n, p.radius_mm, p.n_voxels))
+    return out

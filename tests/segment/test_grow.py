@@ -350,3 +350,17 @@ def test_end_planes_and_clear_of_body():
     nodes = np.flatnonzero(m)
     top = clear_of_body(nodes, m.shape, (1.0, 1.0, 1.0), np.full(nodes.size, 3), end_planes([a, b], [1, 2, 3])[1])
     assert float(top.point[0]) == 74.5 and top.lower == 3 and top.upper == 0
+
+
+def test_smooth_normals_lean_towards_the_neighbouring_discs():
+    from ctkit.segment.intervertebral import DiscPlane, smooth_normals
+
+    n0, n45 = np.array([1.0, 0, 0]), np.array([1.0, 1.0, 0]) / np.sqrt(2)
+    chain = [DiscPlane(7, 1, np.zeros(3), n45, 20.0, 50), DiscPlane(1, 2, np.array([35.0, 0, 0]), n0, 20.0, 50),
+             DiscPlane(3, 4, np.array([105.0, 0, 0]), n0, 20.0, 50)]  # 2-3 missing: the third has no neighbour
+    first, second, third = smooth_normals(chain, 0.5)
+    expect = (n45 + 0.5 * n0) / np.linalg.norm(n45 + 0.5 * n0)
+    assert np.allclose(first.normal, expect) and abs(np.degrees(np.arccos(first.normal[0])) - 30.36) < 0.01  # 45 degrees -> 30
+    assert np.allclose(second.normal, (n0 + 0.5 * n45) / np.linalg.norm(n0 + 0.5 * n45))
+    assert np.allclose(third.normal, n0) and np.allclose(first.point, 0) and first.radius_mm == 20.0
+    assert all(np.allclose(p.normal, q.normal) for p, q in zip(smooth_normals(chain, 0.0), chain))
