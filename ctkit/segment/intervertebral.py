@@ -25,7 +25,8 @@ development CT of :func:`ctkit.data.lumbar_ct`, 3 mm voxels, a drop of
 1.5, 3 and 4.5 mm moves L5's mean surface distance from 1.56 to 1.43, 1.30
 and 1.28 mm, L4's from 0.86 to 0.75, 0.72 and 0.73 mm; at 3 mm, the default
 of :func:`ctkit.segment.grow_from_seeds`, L3, L2, L1 and T12 move by 0.03 mm
-at most). :func:`disc_planes`
+at most; measured before :func:`smooth_normals` leaned each plane's normal towards its
+neighbours', which moved L5 to 1.20 mm and L4 to 0.76 mm at 3 mm). :func:`disc_planes`
 fits the planes; :func:`plane_barrier` makes the bone on each plane outside
 its disc as costly to cross as the disc itself, and a second competition then
 runs with those costs.
