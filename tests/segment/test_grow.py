@@ -193,9 +193,10 @@ def test_real_lumbar_ct_every_vertebra_separated():
         d, sd = dice(a, b), surface_distance(a, b).mean
         vol = (L == k).sum() / (R == data.REFERENCE_LABELS[name]).sum()
         scores.append(d)
-        # measured 0.83-0.93 Dice, 0.7-2.0 mm, volume -6 % to +13 % (T12 takes rib heads): a regression guard
-        assert d > 0.8 and sd < 2.5 and 0.9 < vol < 1.18, (name, d, sd, vol)
-    assert np.mean(scores) > 0.88
+        # measured 0.884-0.941 Dice, 0.63-1.20 mm, volume -2 % to +11 % (T12 keeps the 12th ribs' heads): a
+        # regression guard
+        assert d > 0.86 and sd < 1.5 and 0.93 < vol < 1.15, (name, d, sd, vol)
+    assert np.mean(scores) > 0.9
 
 
 def test_geodesic_labels_is_dijkstra_on_the_26_neighbour_graph():
