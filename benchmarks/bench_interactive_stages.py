@@ -20,7 +20,7 @@ ratio to the library call underneath.
    loop of the main thread rendering the 3-D frames handed to it, as in a
    kernel) and blocking. Frames per second = 3-D frames rendered while the
    snake ran / run time. Library call: ``region_competition`` alone.
-3. Edit: one brush dab sent as ipympl's mouse message on the 512x512x157
+3. Edit: one brush dab sent as the slice canvas's mouse message on the 512x512x157
    phantom, to the new slice; library call: ``ctkit.segment.paint``.
 """
 
@@ -268,21 +268,20 @@ def bench_edit():
     bc = np.asarray(ph.params["body_center_mm"])
     idx = np.floor(seg_world_to_index(ph.image, bc) + 0.5).astype(int)
     w.set_params(index=int(idx[2]))
-    h = canvas.get_renderer().height
 
-    def message(typ, row_px, col_px, buttons):
-        rmm, cmm = w._canvas._pixel_mm
-        x, y = w._canvas.ax.transData.transform((col_px * cmm, row_px * rmm))
-        canvas._handle_message(canvas, {"type": typ, "x": float(x), "y": float(h - y), "button": 0,
-                                        "buttons": buttons, "modifiers": []}, [])
+    def message(kind, row_px, col_px, buttons):  # as the canvas's front end (slices.js) sends it
+        x, y = w._canvas.screen_of(row_px, col_px)
+        msg = {"type": "mouse", "kind": kind, "pane": 0, "row": row_px, "col": col_px, "x": x, "y": y, "button": 1,
+               "buttons": buttons, "modifiers": []}
+        canvas._handle_msg({"content": {"data": {"method": "custom", "content": msg}}, "buffers": []})
 
     press, release, undo = [], [], []
     for n in range(6):
         r, c = float(idx[1] + 3 * n - 8), float(idx[0])
         t0 = time.perf_counter()
-        message("button_press", r, c, 1)
+        message("press", r, c, 1)
         t1 = time.perf_counter()
-        message("button_release", r, c, 0)
+        message("release", r, c, 0)
         t2 = time.perf_counter()
         w.undo()
         t3 = time.perf_counter()

@@ -100,7 +100,7 @@ def _run(path: Path, workdir: Path, data: str, **env_extra) -> float:
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
               if o.get("output_type") == "error"]
     assert not errors, f"{path.name} ({data}): {errors[0].get('ename')}: {errors[0].get('evalue')}"
-    # a figure shown as its repr, not its picture (ipympl imported before the first inline figure did that)
+    # a figure shown as its repr, not its picture (a slice widget's ipympl import before the first inline figure did that)
     textual = [i for i, c in enumerate(nb.cells) if c.cell_type == "code" for o in c.get("outputs", [])
                if o.get("output_type") in ("display_data", "execute_result") and set(o.get("data", {})) == {"text/plain"}
                and o["data"]["text/plain"].startswith("<Figure size")]

@@ -130,8 +130,9 @@ def test_an_executed_notebook_exports_to_one_offline_html_file_whose_scene_draws
     nb = _notebook(tmp_path / "lesson.ipynb", [
         "# A lesson\nThe bone of a phantom, $E = a \\rho^b$.",
         "import pyvista as pv\nfrom ctkit.report import scene\nscene(pv.Sphere(radius=5.0), title='ball')",
-        # a slice widget's ipympl import before the figure must not turn it into '<Figure size ...>' text
-        "from widgets._base.deps import require_ipympl\nrequire_ipympl()",
+        # a slice widget made before the figure must not turn it into '<Figure size ...>' text
+        "import numpy as np\nfrom ctkit.convert import array_to_image\nfrom widgets import VolumeViewer\n"
+        "v = VolumeViewer(array_to_image(np.zeros((4, 8, 8), np.int16)))",
         "import matplotlib.pyplot as plt\nplt.plot([1, 2, 3]); plt.show()",
         "import ipywidgets as w\nw.IntSlider(3)",
     ])

@@ -1,9 +1,9 @@
 """EditWidget: paint and erase labels on a slice with the mouse, undo/redo, every edit in an EditLog.
 
-The slice is drawn in an ipympl figure (:class:`~widgets._base.slices.SliceViewer`): matplotlib's
-own mouse events (press, drag, release, scroll) travel from the browser to
-the kernel over the widget's comm, so no extra browser extension is needed
-beyond ipympl, which the ``widgets`` extra installs.
+The slice is drawn in the browser by :class:`~widgets._base.slices.SliceViewer`
+(an anywidget canvas): its mouse events (press, drag, release, scroll) travel
+from the browser to the kernel over the widget's comm, so no browser extension
+is needed beyond anywidget's, which the ``widgets`` extra installs.
 """
 
 from __future__ import annotations

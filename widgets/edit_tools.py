@@ -26,7 +26,7 @@ import numpy as np
 
 from ctkit.convert import Geometry, image_to_array, index_to_world, local_to_world
 from ctkit.errors import ParameterError
-from ctkit.render import LABEL_COLOURS, plane_spacing
+from ctkit.render import LABEL_COLOURS
 from ctkit.segment import SCISSORS_MODES
 from ctkit import validate
 
@@ -119,7 +119,6 @@ class EditTools:
     def _init_tools(self, ipw, *, view_px: int = 240):
         """Make the tools' controls and the 3-D view; returns the box to put beside the slice."""
         self._outline: list = []  # (row, col) pixels of the scissors outline being drawn
-        self._outline_line = None
         self._w_tool = ipw.ToggleButtons(options=TOOLS, value="brush", description="tool",
                                          tooltips=["paint or erase with the brush", "drag an outline: cut through "
                                                    "the slices", "click a piece of the label: keep or remove it"],
@@ -345,14 +344,7 @@ class EditTools:
         return True
 
     def _draw_outline(self) -> None:
-        canvas = self._canvas
-        rmm, cmm = plane_spacing(self._geom.spacing, self._w_plane.value)
-        with canvas.lock:
-            if self._outline_line is None:
-                (self._outline_line,) = canvas.ax.plot([], [], color="#40e0ff", lw=1.5, zorder=6)
-            pts = self._outline + self._outline[:1]
-            self._outline_line.set_data([c * cmm for _, c in pts], [r * rmm for r, _ in pts])
-        canvas.redraw()
+        self._canvas.set_outline(self._outline)
 
     def _request_surface(self) -> None:
         self._scene.submit(self._surface_job)

@@ -26,7 +26,7 @@ from ctkit.render import (  # noqa: F401 - the plane geometry was defined here f
 
 from ._base.canvas import step_slice
 from ._base.controls import flow
-from ._base.deps import require_ipympl, require_ipywidgets
+from ._base.deps import require_anywidget, require_ipywidgets
 from ._base.pictures import mime_bundle
 
 
@@ -86,7 +86,7 @@ class VolumeViewer:
         self._cursor_px = (0.0, 0.0)
         if readout is None:
             try:
-                require_ipympl()
+                require_anywidget()
                 readout = True
             except MissingDependencyError:
                 readout = False

@@ -65,34 +65,45 @@ def mime(obj) -> dict:
 
 def mouse(widget, css_class: str, typ: str, row: float, col: float, *, button: int = 0, buttons: int = 1,
           step: float | None = None, pane: int = 0, modifiers=()) -> None:
-    """A mouse message on the slice canvas carrying ``css_class``, as ipympl's front end sends it.
+    """A mouse message on the slice canvas carrying ``css_class``, as its browser front end (``slices.js``) sends it.
 
-    ``row``, ``col``: the pixel of the picture shown (in the figure's axes number ``pane``); sent in figure
-    pixels, y from the top. ``typ``: ``button_press``, ``button_release``, ``motion_notify`` or ``scroll``
-    (with ``step``). ``button`` as the browser numbers them (0 left, 1 middle, 2 right).
+    ``row``, ``col``: the pixel of the picture shown in view number ``pane``; the message also carries the
+    canvas pixel (x, y from the top left) the front end computes from the view's limits. ``typ``:
+    ``button_press``, ``button_release``, ``motion_notify`` or ``scroll`` (with ``step``). ``button`` as the
+    browser numbers them (0 left, 1 middle, 2 right).
     """
+    from widgets._base.viewgeom import pane_rects, view_transform
+
     canvas = control(widget, css_class)
-    ax = canvas.figure.axes[pane]
-    image = ax.images[0]
-    left, right, bottom, top = image.get_extent()
-    rows, cols = image.get_array().shape[:2]
-    x, y = ax.transData.transform((col * (right - left) / cols, row * abs(bottom - top) / rows))
-    h = canvas.get_renderer().height
-    msg = {"type": typ, "x": float(x), "y": float(h - y), "button": button, "buttons": buttons,
-           "modifiers": list(modifiers)}
+    p = canvas.panes[pane]
+    rect = pane_rects(canvas.n_panes, canvas.width, canvas.height)[pane]
+    _, (a, d, e, f) = view_transform(rect, canvas.limits[pane])
+    x, y = a * col * p["cmm"] + e, d * row * p["rmm"] + f
+    on = -0.5 <= row <= p["rows"] - 0.5 and -0.5 <= col <= p["cols"] - 0.5
+    kind = {"button_press": "press", "button_release": "release", "motion_notify": "move", "scroll": "scroll"}[typ]
+    msg = {"type": "mouse", "kind": kind, "pane": pane, "row": float(row) if on else None,
+           "col": float(col) if on else None, "x": float(x), "y": float(y),
+           "button": 0 if kind == "scroll" else button + 1, "buttons": buttons, "modifiers": list(modifiers)}
     if step is not None:
         msg["step"] = step
     front_end(canvas, msg)
 
 
 def key(widget, css_class: str, name: str) -> None:
-    """A key press on the canvas carrying ``css_class`` as ipympl's front end sends it (``"ArrowUp"``, ``"ctrl+z"``)."""
+    """A key press on the canvas carrying ``css_class`` as its front end sends it (``"ArrowUp"``, ``"ctrl+z"``)."""
     mods, _, k = name.rpartition("+")
+    k = {"ArrowUp": "up", "ArrowDown": "down", "PageUp": "pageup", "PageDown": "pagedown"}.get(k, k.lower())
+    front_end(control(widget, css_class), {"type": "key", "key": (mods + "+" if mods else "") + k})
+
+
+def browser_limits(widget, css_class: str, pane: int, limits) -> None:
+    """The front end zoomed or panned view ``pane`` of the canvas carrying ``css_class`` to ``limits`` (mm)."""
     canvas = control(widget, css_class)
-    front_end(canvas, {"type": "key_press", "key": (mods + "+" if mods else "") + "k" + k})
+    lims = list(canvas.limits)
+    lims[pane] = [list(limits[0]), list(limits[1])]
+    canvas.set_state({"limits": lims})  # what ipywidgets does with the front end's state update
 
 
 def front_end(canvas, msg: dict) -> None:
-    """Hand the ipympl ``canvas`` the message ``msg`` as its browser front end does."""
-    handle = getattr(canvas, "_handle_message")  # ipympl's entry for the front end's messages
-    handle(canvas, msg, [])
+    """Hand the slice ``canvas`` the custom message ``msg`` as its browser front end sends it over the comm."""
+    canvas._handle_msg({"content": {"data": {"method": "custom", "content": msg}}, "buffers": []})

@@ -3,9 +3,12 @@
 Same set-up as ``test_browser.py`` (its private JupyterLab fixture, Debian's
 Chromium driven by Playwright). Each latency is measured in the page: from
 the browser event (key, wheel, mouse button or move) to the first frame in
-which the canvas's pixels differ, i.e. the round trip to the kernel, its
-redraw with Agg and ipympl's image back. The medians are printed; the test
-checks what each action did (slice, limits, window, crosshair), not times.
+which the canvas's pixels differ. Zoom, pan and the crosshair's lines are
+drawn by the viewer's front end at once; a slice step and a window drag go
+to the kernel and come back as a new raw picture. For the crosshair also the
+time until the kernel's new slice is drawn (the canvas's picture count). The
+medians are printed; the test checks what each action did (slice, limits,
+window, crosshair), not times.
 """
 
 import json
@@ -30,20 +33,23 @@ CELLS = [
 ]
 
 REPORT = ("import json; c = v._canvas; print(json.dumps({'params': v.get_params(), 'panes': c.panes, "
-          "'limits': c.view_limits(), 'crosshair': c.crosshair, 'draw_s': c.draw_seconds}))")
+          "'limits': c.view_limits(), 'crosshair': c.crosshair, 'draw_s': c.draw_seconds, "
+          "'picture_bytes': [0 if p.image is None else p.image.nbytes for p in c.views]}))")
 
-# Arm a watcher: the ms from the next `event` on the page to the first frame whose canvas pixels differ.
-ARM = """([sel, event]) => {
+# Arm a watcher: the ms from the next `event` on the page to the first frame whose canvas pixels differ
+# (or, with `picture`, in which the canvas drew a new picture from the kernel).
+ARM = """([sel, event, picture]) => {
   const cv = document.querySelector(sel);
   const ctx = cv.getContext("2d");
   const sum = () => { const d = ctx.getImageData(0, 0, cv.width, cv.height).data; let s = 0;
                       for (let i = 0; i < d.length; i += 7) s = (s * 31 + d[i]) | 0; return s; };
+  const mark = () => picture ? cv.dataset.pictures : sum();
   window.ctkitLatency = null;
   const on = () => {
-    const t0 = performance.now(), base = sum();
+    const t0 = performance.now(), base = mark();
     const loop = () => {
       const t = performance.now() - t0;
-      if (sum() !== base) { window.ctkitLatency = t; return; }
+      if (mark() !== base) { window.ctkitLatency = t; return; }
       if (t > 5000) { window.ctkitLatency = -1; return; }
       requestAnimationFrame(loop);
     };
@@ -55,8 +61,8 @@ ARM = """([sel, event]) => {
 CANVAS = ".ctkit-viewer-canvas canvas"
 
 
-def _latency(page, event: str, action) -> float:
-    page.evaluate(ARM, [CANVAS, event])
+def _latency(page, event: str, action, *, picture: bool = False) -> float:
+    page.evaluate(ARM, [CANVAS, event, picture])
     action()
     end = time.monotonic() + 10
     while time.monotonic() < end:
@@ -136,10 +142,16 @@ def test_slice_zoom_pan_window_and_crosshair_latencies_in_jupyterlab(lab):  # no
         assert r["panes"] == 3 and r["limits"] == full
         # a click in the small coronal view (top right): the crosshair moves, the axial slice follows
         sx, sy = wide["x"] + wide["width"] * 5 / 6, wide["y"] + wide["height"] / 4
-        cross = []
+        cross, follow, seen = [], [], []
         for k in range(3):
             cross.append(_latency(page, "mousedown", lambda k=k: page.mouse.click(sx - 20 * k, sy - 15 + 20 * k)))
-        ms["crosshair (click in a small view)"] = cross
+            seen.append(_report(page)["crosshair"])
+            follow.append(_latency(page, "mousedown", lambda k=k: page.mouse.click(sx - 20 * k, sy + 5 + 20 * k),
+                                   picture=True))
+            seen.append(_report(page)["crosshair"])
+        ms["crosshair (click in a small view: its lines)"] = cross
+        ms["crosshair (... and the large view's new slice)"] = follow
+        assert len({tuple(c) for c in seen}) == len(seen), f"the crosshair did not move at every click: {seen}"
         r = _report(page)
         kernel_ms = [1000 * t for t in r["draw_s"]]
         if os.environ.get("CTKIT_UPDATE_FIGURES") == "1":  # the README's picture of the three views
@@ -152,5 +164,7 @@ def test_slice_zoom_pan_window_and_crosshair_latencies_in_jupyterlab(lab):  # no
     print("\nslice viewer latencies in the browser, event -> new frame (ms, median of the runs):")
     for what, runs in ms.items():
         print(f"  {what}: {statistics.median(runs):.0f} ms  (runs: {', '.join(f'{v:.0f}' for v in runs)})")
-    print(f"  of which the kernel's frame (Agg draw, PNG, send): median {statistics.median(kernel_ms):.0f} ms over "
-          f"{len(kernel_ms)} frames; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(f"  the kernel's share of a frame (state and raw pictures packed and sent): median "
+          f"{statistics.median(kernel_ms):.1f} ms over {len(kernel_ms)} frames; pictures of "
+          f"{', '.join(f'{b / 1024:.0f}' for b in r['picture_bytes'])} KiB (raw RGB); "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")

@@ -1,11 +1,10 @@
-"""EditWidget: mouse strokes through ipympl's events, the edit log and its replay, undo/redo, interpolation."""
+"""EditWidget: mouse strokes through the slice canvas's events, the edit log and its replay, undo/redo, interpolation."""
 
 import base64
 
 import numpy as np
 import pytest
 import SimpleITK as sitk
-from matplotlib.colors import to_hex
 
 from ctkit.convert import array_to_image
 from ctkit.errors import InputError, ParameterError
@@ -38,7 +37,7 @@ def widget():
 
 
 def send(w: EditWidget, typ: str, row: float, col: float, buttons: int = 1, step: float = 0) -> None:
-    """A mouse message as ipympl's front end sends it (figure pixels, y from the top)."""
+    """A mouse message as the slice canvas's front end sends it, over pixel (row, col)."""
     mouse(w, "ctkit-edit-canvas", typ, row, col, buttons=buttons, step=step if typ == "scroll" else None)
 
 
@@ -185,8 +184,8 @@ def test_scroll_moves_slices_and_other_planes_map_to_voxels(widget):
     assert widget.get_params()["index"] == 3
     send(widget, "motion_notify", 12.0, 25.0, buttons=0)  # hover: HU read-out and the brush ring
     assert control(widget, "ctkit-edit-cursor").value == "voxel (25, 12, 3): 700 HU"
-    ax = control(widget, "ctkit-edit-canvas").figure.axes[0]
-    assert [to_hex(p.get_edgecolor()) for p in ax.patches if p.get_visible()] == ["#ffff00"]  # the yellow ring
+    ring = control(widget, "ctkit-edit-canvas").cursor  # what the browser draws: the yellow ring
+    assert ring[:2] == [12.0, 25.0] and ring[3] == "yellow"
     # coronal: superior up; a click on row 1 paints slice z = 7 at y = index
     widget.set_params(plane="coronal", index=12, radius_mm=0.6)
     send(widget, "button_press", 1.0, 20.0)
@@ -237,31 +236,32 @@ def test_static_png_and_no_display(monkeypatch):
 def test_slice_canvas_reports_mouse_events_in_pixels():
     c = SliceCanvas(size_px=100)
     try:
-        c.show(np.zeros((10, 20, 3), np.uint8), (1.0, 1.0))  # 20 mm wide, 10 mm high: rows 25..75 of the figure
+        c.show(np.zeros((10, 20, 3), np.uint8), (1.0, 1.0))  # 20 mm wide, 10 mm high: rows 25..75 of the canvas
         got = []
         c.on_mouse(lambda kind, row, col, event: got.append((kind, None if row is None else round(row, 2),
-                                                             None if col is None else round(col, 2))))
-        h = c.widget.get_renderer().height
-        for typ, (x, y), b in [("button_press", (50, 50), 1), ("motion_notify", (75, 40), 1),
-                               ("button_release", (75, 40), 0), ("motion_notify", (1, 99), 0)]:
-            front_end(c.widget, {"type": typ, "x": x, "y": y, "button": 0, "buttons": b, "modifiers": []})
-        assert got[0][0] == "press" and got[1][0] == "drag" and got[2][0] == "release"
-        assert got[0][1:] == pytest.approx((4.5, 9.5), abs=0.15)  # the figure's centre
-        assert got[1][1:] == pytest.approx((2.5, 14.5), abs=0.15)
-        assert got[3] == ("leave", None, None)  # below the picture
-        assert h == 100
+                                                             None if col is None else round(col, 2), event)))
+        assert c.screen_of(4.5, 9.5) == pytest.approx((50, 50))  # the canvas's centre
+        # the front end sends the picture pixel under the mouse (row and col None off the picture)
+        for kind, rc, b in [("press", (4.5, 9.5), 1), ("move", (2.5, 14.5), 1), ("release", (2.5, 14.5), 0),
+                            ("move", (None, None), 0)]:
+            front_end(c.widget, {"type": "mouse", "kind": kind, "pane": 0, "row": rc[0], "col": rc[1], "x": 0,
+                                 "y": 0, "button": 1, "buttons": b, "modifiers": []})
+        assert [g[0] for g in got] == ["press", "drag", "release", "leave"]
+        assert got[0][1:3] == (4.5, 9.5) and got[1][1:3] == (2.5, 14.5) and got[3][1:3] == (None, None)
+        assert got[0][3].button == 1 and got[1][3].buttons == 1
+        assert c.widget.width == c.widget.height == 100
     finally:
         c.close()
 
 
-def test_importing_ipympl_for_the_canvas_keeps_pyplots_backend():
+def test_a_slice_widget_leaves_pyplots_backend_alone():
+    import sys
+
     import matplotlib
 
-    from widgets._base.deps import require_ipympl
-
     before = matplotlib.get_backend()
-    require_ipympl()
-    assert matplotlib.get_backend() == before
+    EditWidget(volume(), canvas_px=100).close()
+    assert matplotlib.get_backend() == before and "ipympl.backend_nbagg" not in sys.modules
 
 
 # ------------------------------------------------------------------ Segment-Editor tools (widgets/edit_tools.py)

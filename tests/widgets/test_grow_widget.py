@@ -44,7 +44,7 @@ NAMES = {1: "left", 2: "right"}
 
 
 def send(w: GrowWidget, typ: str, row: float, col: float, *, button: int = 0, buttons: int = 1) -> None:
-    """A mouse message as ipympl's front end sends it (figure pixels, y from the top; button 0 = left)."""
+    """A mouse message as the slice canvas's front end sends it, over pixel (row, col) (button 0 = left)."""
     mouse(w, "ctkit-grow-canvas", typ, row, col, button=button, buttons=buttons)
 
 

@@ -1,5 +1,5 @@
 """The slice viewer: orientation letters from the direction matrix, zoom/pan arithmetic, window/level,
-the crosshair linking three views, keys; driven through the canvas messages ipympl's front end sends."""
+the crosshair linking three views, keys; driven through the messages the canvas's browser front end sends."""
 
 import numpy as np
 import pytest
@@ -8,7 +8,7 @@ from ctkit.convert import array_to_image
 from widgets import VolumeViewer
 from widgets._base import viewgeom as vg
 
-from ._helpers import control, key, mouse
+from ._helpers import browser_limits, control, key, mouse
 
 CSS = "ctkit-viewer-canvas"
 IDENTITY = (1, 0, 0, 0, 1, 0, 0, 0, 1)
@@ -72,24 +72,32 @@ def viewer():
     v.close()
 
 
-def test_wheel_with_ctrl_zooms_at_the_mouse_middle_drag_pans_reset_restores(viewer):
+def test_zoom_at_a_point_pan_the_browser_s_limits_and_reset(viewer):
     c = viewer.slice_viewer
     full = c.view_limits()
-    mouse(viewer, CSS, "scroll", 5, 8, step=1, modifiers=["ctrl"])
+    c.zoom(1.25, (8 * 0.5, 5 * 0.5))  # what Ctrl + wheel does in the browser, at pixel (5, 8)
     (x0, x1), (y0, y1) = c.view_limits()
     assert abs(x1 - x0) == pytest.approx(abs(full[0][1] - full[0][0]) / 1.25)
     assert (8 * 0.5 - x0) / (x1 - x0) == pytest.approx((8 * 0.5 - full[0][0]) / (full[0][1] - full[0][0]))
+    assert control(viewer, CSS).limits[0] == [[x0, x1], [y0, y1]]  # sent to the browser
     assert viewer.get_params()["index"] == 6  # the slice did not change
-    mouse(viewer, CSS, "scroll", 5, 8, step=1)  # without a modifier the wheel steps the slice
+    mouse(viewer, CSS, "scroll", 5, 8, step=1)  # the wheel without a modifier steps the slice
     assert viewer.get_params()["index"] == 7
     before = c.view_limits()
-    mouse(viewer, CSS, "button_press", 10, 10, button=1, buttons=4)
-    mouse(viewer, CSS, "motion_notify", 10, 14, button=1, buttons=4)
-    mouse(viewer, CSS, "button_release", 10, 14, button=1, buttons=0)
+    c.pan(-2.0, 0.0)
     after = c.view_limits()
-    assert after[0][0] < before[0][0] and after[1] == pytest.approx(before[1])  # dragged right: the view goes left
+    assert after[0][0] < before[0][0] and after[1] == pytest.approx(before[1])
+    # the browser zooms and pans by itself and tells the kernel; each plane keeps its own view
+    browser_limits(viewer, CSS, 0, ((1.0, 6.0), (8.0, 3.0)))
+    assert c.view_limits() == ((1.0, 6.0), (8.0, 3.0))
+    mouse(viewer, CSS, "motion_notify", 4, 3, buttons=0)  # the read-out maps through the zoomed view
+    assert c.readout["ijk"] == (3, 4, 7)
+    viewer.set_params(plane="coronal")
+    assert c.view_limits() != ((1.0, 6.0), (8.0, 3.0))
+    viewer.set_params(plane="axial")
+    assert c.view_limits() == ((1.0, 6.0), (8.0, 3.0))
     c.reset_view()
-    assert c.view_limits() == full
+    assert c.view_limits() == full and control(viewer, CSS).limits[0] == [list(full[0]), list(full[1])]
 
 
 def test_right_drag_sets_the_window_and_presets_too(viewer):
@@ -110,8 +118,8 @@ def test_read_out_and_radiological_letters(viewer):
     mouse(viewer, CSS, "motion_notify", 7, 11, buttons=0)
     r = viewer.slice_viewer.readout
     assert r["ijk"] == (11, 7, 3) and r["HU"] == 777.0 and r["world_mm"] == (5.5, 3.5, 6.0)
-    texts = {t.get_text() for t in viewer.slice_viewer.ax.texts}
-    assert texts == {"A", "P", "R", "L"}
+    assert viewer.slice_viewer.views[0].letters == {"left": "R", "right": "L", "top": "A", "bottom": "P"}
+    assert control(viewer, CSS).panes[0]["letters"] == {"left": "R", "right": "L", "top": "A", "bottom": "P"}
 
 
 def test_three_views_follow_the_crosshair(viewer):
@@ -155,7 +163,7 @@ def test_a_volume_stored_feet_first_is_shown_head_up():
     v = VolumeViewer(array_to_image(arr, direction=(1, 0, 0, 0, 1, 0, 0, 0, -1)), plane="coronal")
     (_, _), (y0, y1) = v.slice_viewer.view_limits()
     assert y0 < y1  # row 0 (the last k slice: the feet) at the bottom of the screen
-    assert {t.get_text(): t.get_position() for t in v.slice_viewer.ax.texts}["S"][1] > 0.9
+    assert v.slice_viewer.views[0].letters["top"] == "S"
     v.close()
 
 
@@ -169,7 +177,7 @@ def test_the_edit_widget_paints_in_three_views_and_ctrl_z_undoes():
     mouse(w, css, "button_press", 8, 8, button=0, buttons=1)
     mouse(w, css, "button_release", 8, 8, button=0, buttons=0)
     assert w.log.n_edits == 1
-    coronal = w.slice_viewer.views[1].image.get_array()
+    coronal = w.slice_viewer.views[1].image
     assert (np.abs(coronal.astype(int) - coronal[0, 0].astype(int)).max(axis=2) > 20).any()  # the paint shows
     key(w, css, "ctrl+z")
     assert w.log.labels is not None and int(sitk_sum(w.log.labels)) == 0
@@ -189,9 +197,9 @@ def test_the_snake_shows_its_speed_image_and_undoes_a_removed_seed():
     arr[:, 6:18, 6:18] = 1500
     w = SnakeWidget(array_to_image(arr), lower=500, upper=3000, seeds=[((12.0, 12.0, 4.0), 2.0)],
                     view_size=(60, 60), canvas_px=120)
-    grey = w.slice_viewer.views[0].image.get_array().copy()
+    grey = w.slice_viewer.views[0].image.copy()
     control(w, "ctkit-snake-speed").value = True
-    speed = w.slice_viewer.views[0].image.get_array()
+    speed = w.slice_viewer.views[0].image
     assert not np.array_equal(grey, speed)
     assert tuple(speed[1, 1]) == (20, 60, 230)  # -1000 HU: speed -1, blue
     assert tuple(speed[12, 12]) == (255, 255, 255)  # 1500 HU, well inside the range: speed +1, white

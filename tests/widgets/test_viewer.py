@@ -58,7 +58,7 @@ def test_label_overlay_on_the_same_grid_only():
 
 
 def _send(v: VolumeViewer, typ: str, row: float, col: float, step: float = 0) -> None:
-    """A mouse message as ipympl's front end sends it, over pixel (row, col) of the slice."""
+    """A mouse message as the slice canvas's front end sends it, over pixel (row, col) of the slice."""
     mouse(v, "ctkit-viewer-canvas", typ, row, col, buttons=0, step=step if typ == "scroll" else None)
 
 

@@ -3,8 +3,9 @@
 ========== ==========================================================================
 module     what it holds
 ========== ==========================================================================
-canvas     ipympl's canvas with a drawing lock, the wheel's slice step and the
-           :class:`SliceParams` mixin (plane, index, window, opacity)
+canvas     the slice viewer's browser canvas (an anywidget drawn by ``slices.js``),
+           the wheel's slice step and the :class:`SliceParams` mixin (plane, index,
+           window, opacity)
 checks     validation of widget parameters (``ParameterError`` naming the parameter)
 controls   :class:`QuietControls`, :func:`close_all`, :func:`widen_to`
 cuts       cut views of volume meshes: :class:`Cutter`, :class:`CutControls`, the camera
@@ -14,6 +15,7 @@ hu         :class:`HURange`: an HU range slider with typed bounds and a fine mod
 params     :class:`PipelineParams`: a stage widget's parameters as a TOML file ``ctkit run`` accepts
 pictures   PNG pictures and MIME bundles of widgets (exported notebooks, tests)
 scene      :class:`Scene`: the rotatable 3-D view (vtk.js, static PNG, live trame)
+slicepng   the slice viewer's static PNG (its views and overlays drawn with PIL)
 slices     :class:`SliceViewer`, the slice view of every 2-D widget (one or three linked
            views, zoom, pan, window/level, letters; ``SliceCanvas`` is its old name)
 viewgeom   the viewer's geometry without UI: orientation letters, zoom, pan, window

@@ -1,23 +1,22 @@
-"""The slice view of the widgets: an ipympl canvas that reports the mouse, and the slice view's parameters.
+"""The slice view of the widgets: the browser canvas of the slice viewer, the wheel's slice step, the slice parameters.
 
-:func:`canvas_class` is ipympl's canvas with drawing serialised by a lock, and
-:func:`step_slice` the wheel's slice step, both used by
+:func:`canvas_class` is the viewer's canvas, an anywidget whose front end
+(``slices.js`` next to this module) draws the pictures the kernel sends as raw
+RGB bytes, with their overlays, and zooms and pans in the browser;
+:func:`step_slice` is the wheel's slice step. Both are used by
 :class:`~widgets._base.slices.SliceViewer` (``SliceCanvas`` is its old name,
-kept working); :class:`SliceParams`
-is the mixin of every widget with a slice view (``plane``, ``index``,
-``window``, ``opacity``).
+kept working); :class:`SliceParams` is the mixin of every widget with a slice
+view (``plane``, ``index``, ``window``, ``opacity``).
 """
 
 from __future__ import annotations
 
-import contextlib
-import io
-import time
+from pathlib import Path
 
 import numpy as np
 
 from .checks import check_fraction, check_slice, check_window
-from .deps import require_ipympl
+from .deps import require_anywidget
 
 __all__ = ["SliceCanvas", "SliceParams", "canvas_class", "step_slice"]
 
@@ -29,52 +28,45 @@ def step_slice(slider, event) -> None:
         slider.value = min(max(slider.value + step, 0), slider.max)
 
 
-# --------------------------------------------------------------------------- the ipympl slice canvas
+# --------------------------------------------------------------------------- the browser canvas
 
 _CANVAS_CLASS = None
+_ESM = Path(__file__).with_name("slices.js")
 
 
 def canvas_class():
-    """ipympl's Canvas with drawing serialised by a lock (updates may come from several threads)."""
+    """The slice viewer's canvas widget (an anywidget; its state is what the browser draws).
+
+    Traits, all synced: ``width``, ``height`` (CSS pixels), ``n_panes`` (1
+    or 3), ``panes`` (per view: ``plane``, ``index``, ``rows``, ``cols``,
+    ``rmm``, ``cmm`` (pixel size, mm), ``full`` (limits of the whole picture),
+    ``letters``, ``cross`` (crosshair row, col or None); None for a view not
+    shown), ``pic0``..``pic2`` (each view's picture, rows x cols x 3 uint8
+    bytes), ``limits`` (per view (x0, x1), (y0, y1) mm; the browser sets them
+    when it zooms or pans), ``circles``, ``cursor``, ``outline`` (over the
+    large view, in its pixels) and ``volume_size`` (i, j, k voxels).
+    """
     global _CANVAS_CLASS
     if _CANVAS_CLASS is None:
-        backend = require_ipympl()
+        anywidget = require_anywidget()
+        import traitlets as t
 
-        class _LockedCanvas(backend.Canvas):
-            def draw(self):
-                lock = self.__dict__.get("_ctkit_lock")
-                t0 = time.perf_counter()
-                with lock if lock is not None else contextlib.nullcontext():
-                    super().draw()
-                times = self.__dict__.setdefault("_ctkit_draw_s", [])  # draw, encode and send, s
-                times.append(time.perf_counter() - t0)
-                del times[:-50]
+        class _SliceCanvasWidget(anywidget.AnyWidget):
+            _esm = _ESM
+            width = t.Int(420).tag(sync=True)
+            height = t.Int(420).tag(sync=True)
+            n_panes = t.Int(1).tag(sync=True)
+            panes = t.List([None, None, None]).tag(sync=True)
+            pic0 = t.Bytes(b"").tag(sync=True)
+            pic1 = t.Bytes(b"").tag(sync=True)
+            pic2 = t.Bytes(b"").tag(sync=True)
+            limits = t.List([None, None, None]).tag(sync=True)
+            circles = t.List([]).tag(sync=True)
+            cursor = t.List(None, allow_none=True).tag(sync=True)
+            outline = t.List([]).tag(sync=True)
+            volume_size = t.List(None, allow_none=True).tag(sync=True)
 
-            def get_diff_image(self):
-                """The frame for the browser: the whole figure as PNG at compression level 1.
-
-                matplotlib sends the difference to the last frame instead, but
-                the browser drops a frame when the next one comes before it
-                has loaded: after a diff that leaves the picture stale. Frames
-                drawn at once in answer to a key or the mouse can come that
-                fast. PIL's default level 6 takes about half again as long and
-                saves only a few per cent of bytes, which do not matter between
-                the kernel and a local browser.
-                """
-                from PIL import Image
-
-                if not self._png_is_old:
-                    return None
-                pixels = np.asarray(self.get_renderer().buffer_rgba())
-                self.set_image_mode("full")
-                self._last_buff = pixels.view(np.uint32).squeeze(2).copy()
-                self._force_full = False
-                self._png_is_old = False
-                with io.BytesIO() as png:
-                    Image.fromarray(pixels).save(png, format="png", compress_level=1)
-                    return png.getvalue()
-
-        _CANVAS_CLASS = _LockedCanvas
+        _CANVAS_CLASS = _SliceCanvasWidget
     return _CANVAS_CLASS
 
 

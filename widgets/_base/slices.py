@@ -22,14 +22,17 @@ plane and slice controls, its window and its undo. Then it also gives:
   (or ``a``/``c``/``s``) choose the plane, ``3`` views toggle with ``v``,
   ``ctrl+z`` is the widget's undo.
 
-Every change updates artists (``set_data``, limits, line positions) and asks
-the browser for one frame (``draw_idle``); no axes are made again.
+The browser draws (:func:`~widgets._base.canvas.canvas_class`, ``slices.js``):
+the kernel sends each view's picture once, as raw RGB bytes, and the overlays
+as numbers; zoom, pan and the crosshair's lines are drawn in the browser at
+once, which tells the kernel the new view limits. :meth:`SliceViewer.png` draws
+the same state with PIL for static pictures (exported notebooks, reports).
 """
 
 from __future__ import annotations
 
 import contextlib
-import functools
+import dataclasses
 import io
 import threading
 import time
@@ -40,7 +43,7 @@ import numpy as np
 from ctkit.render import PLANES, WINDOWS, index_to_plane, plane_spacing, plane_voxel
 
 from .canvas import canvas_class
-from .deps import require_ipympl, require_ipywidgets
+from .deps import require_ipywidgets
 from .viewgeom import (
     NORMAL,
     crosshair_from_pixel,
@@ -48,58 +51,82 @@ from .viewgeom import (
     full_range_window,
     orientation_labels,
     pan_limits,
+    pane_rects,
     screen_flips,
+    view_transform,
     zoom_limits,
 )
 
-__all__ = ["SliceViewer", "WINDOW_PRESETS"]
+__all__ = ["SliceViewer", "ViewerEvent", "WINDOW_PRESETS"]
 
 #: Window presets of the viewer's menu: (level, width) HU; "full range" is the volume's.
 WINDOW_PRESETS = {"bone": WINDOWS["bone"], "soft tissue": WINDOWS["soft"], "lung": WINDOWS["lung"]}
 _FULL = "full range"
-_ZOOM_STEP = 1.25
-_MIN_FRAME_S = 0.03  # frames drawn at once during a drag come no closer than this
 _CLICK_PX = 4  # a right press and release closer than this is a click, not a window drag
-_MARKER_STYLE = {"color": "#ffc040", "fontsize": 11, "fontweight": "bold", "zorder": 8}
 _KEYS_UP, _KEYS_DOWN = {"up", "pageup", "arrowup"}, {"down", "pagedown", "arrowdown"}
 _PLANE_KEYS = {"1": "axial", "2": "coronal", "3": "sagittal", "a": "axial", "c": "coronal", "s": "sagittal"}
+_CROSS_COLOUR = (64, 192, 255)
+_LETTER_COLOUR = "#ffc040"
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewerEvent:
+    """A mouse event of the browser over the viewer, as the widgets' mouse handlers get it.
+
+    ``button`` is matplotlib's numbering (1 left, 2 middle, 3 right; 0 for the
+    wheel), ``buttons`` the browser's mask of the buttons held (1 left, 2
+    right, 4 middle), ``step`` the wheel's notches (+1 away from the user),
+    ``x``, ``y`` canvas pixels from the top left, ``pane`` the view (0 the
+    large one; None off the views).
+    """
+
+    kind: str
+    button: int = 0
+    buttons: int = 0
+    step: float = 0.0
+    modifiers: tuple = ()
+    x: float = 0.0
+    y: float = 0.0
+    pane: int | None = None
 
 
 class _Pane:
-    """One view: its axes, picture, letters and crosshair lines, and what it shows."""
+    """One view: what it shows (plane, slice, picture) and how (limits, letters, crosshair)."""
 
-    def __init__(self, figure, rect, *, cross_colour: str):
-        self.ax = figure.add_axes(rect)
-        self.ax.set_axis_off()
-        self.ax.set_facecolor("black")
-        self.image = None
+    def __init__(self):
+        self.rgb = None  # (rows, cols, 3) uint8 picture
         self.plane = None
         self.index = None
         self.shape = None
         self.pixel_mm = (1.0, 1.0)
         self.full = None  # (xlim, ylim) showing the whole picture in radiological orientation
-        t = self.ax.transAxes
-        self.letters = {
-            "left": self.ax.text(0.01, 0.5, "", transform=t, ha="left", va="center", **_MARKER_STYLE),
-            "right": self.ax.text(0.99, 0.5, "", transform=t, ha="right", va="center", **_MARKER_STYLE),
-            "top": self.ax.text(0.5, 0.99, "", transform=t, ha="center", va="top", **_MARKER_STYLE),
-            "bottom": self.ax.text(0.5, 0.01, "", transform=t, ha="center", va="bottom", **_MARKER_STYLE),
-        }
-        kw = {"color": cross_colour, "lw": 0.8, "alpha": 0.7, "ls": "--", "visible": False, "zorder": 3}
-        self.hline = self.ax.axhline(0.0, **kw)
-        self.vline = self.ax.axvline(0.0, **kw)
+        self.limits = None  # (xlim, ylim) as zoomed and panned
+        self.letters = {}
+        self.cross = None  # (row, col) of the crosshair, when drawn in this view
+        self.visible = True
+        self.sent = False  # the browser has this picture
 
-    def set_visible(self, on: bool) -> None:
-        self.ax.set_visible(on)
+    @property
+    def image(self):
+        """The picture shown, (rows, cols, 3) uint8 (None before the first)."""
+        return self.rgb
+
+    def state(self) -> dict | None:
+        if self.rgb is None or not self.visible:
+            return None
+        rmm, cmm = self.pixel_mm
+        return {"plane": self.plane, "index": self.index, "rows": self.shape[0], "cols": self.shape[1],
+                "rmm": rmm, "cmm": cmm, "full": [list(v) for v in self.full], "letters": self.letters,
+                "cross": None if self.cross is None else [float(self.cross[0]), float(self.cross[1])]}
 
 
 class SliceViewer:
-    """Slice views in an ipympl figure: the widget's plane (and the two others), zoom, pan, window and markers.
+    """Slice views drawn in the browser: the widget's plane (and the two others), zoom, pan, window and markers.
 
     Parameters
     ----------
     size_px : int
-        Height of the figure in pixels; the large view is square, the
+        Height of the canvas in pixels; the large view is square, the
         three-view layout adds half as much to the right.
     css_class : str
         CSS class of the canvas widget (a stable selector for browser tests).
@@ -110,14 +137,14 @@ class SliceViewer:
 
     Attributes
     ----------
-    widget : ipympl Canvas
-        The canvas (its mouse and keys are the viewer's).
+    widget : anywidget
+        The canvas (:func:`~widgets._base.canvas.canvas_class`; its mouse and keys are the viewer's).
     panel : ipywidgets.VBox
         The viewer's bar (layout, window preset, reset view), the canvas and the read-out.
     lock : threading.RLock
-        Held while the figure is changed or drawn.
+        Held while the views are changed or sent.
     draws : int
-        Frames drawn for the browser so far.
+        Frames sent to the browser so far.
     crosshair : (int, int, int) or None
         Voxel (i, j, k) where the three planes cross (after :meth:`bind`).
     readout : dict or None
@@ -137,46 +164,30 @@ class SliceViewer:
 
     def __init__(self, *, size_px: int = 420, css_class: str = "ctkit-slice-canvas", panes: int = 1,
                  readout: bool = True):
-        backend = require_ipympl()
         ipw = require_ipywidgets()
-        from matplotlib.figure import Figure
-        from matplotlib.patches import Circle
-
         if panes not in (1, 3):
             from ctkit.errors import ParameterError
 
             raise ParameterError(f"panes must be 1 or 3, got {panes!r}")
         self.lock = threading.RLock()
         self._size_px = int(size_px)
-        dpi = 100
-        self.figure = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi, facecolor="black")
-        canvas = canvas_class()(self.figure)
-        canvas.__dict__["_ctkit_lock"] = self.lock
-        self._manager = backend.FigureManager(canvas, id(self) & 0xFFFF)
-        if getattr(self._manager, "key_press_handler_id", None) is not None:  # matplotlib's keys (s: save...)
-            canvas.mpl_disconnect(self._manager.key_press_handler_id)
-        canvas.toolbar_visible = False
-        canvas.header_visible = False
-        canvas.footer_visible = False
-        canvas.resizable = False
-        canvas.capture_scroll = True
+        canvas = canvas_class()(width=self._size_px, height=self._size_px)
         canvas.add_class(css_class)
+        canvas.on_msg(self._on_msg)
+        canvas.observe(self._on_limits, names="limits")
         self.widget = canvas
-        self._main = _Pane(self.figure, (0, 0, 1, 1), cross_colour="#40c0ff")
-        self.ax = self._main.ax
-        self._sides = [_Pane(self.figure, (2 / 3, 0.5, 1 / 3, 0.5), cross_colour="#40c0ff"),
-                       _Pane(self.figure, (2 / 3, 0.0, 1 / 3, 0.5), cross_colour="#40c0ff")]
+        self._main = _Pane()
+        self._sides = [_Pane(), _Pane()]
         for p in self._sides:
-            p.set_visible(False)
+            p.visible = False
         self._circles: list = []
-        self._cursor = Circle((0, 0), 1.0, fill=False, color="yellow", lw=1.2, visible=False, zorder=5)
-        self.ax.add_patch(self._cursor)
+        self._cursor = None
+        self._outline: list = []
         self._handlers: list[Callable] = []
         self._limits: dict = {}  # plane -> (xlim, ylim) as zoomed and panned
         self._gesture = None
         self._hovering_main = False
-        self._events = threading.local()  # ``busy``: this thread handles a browser event
-        self._drawn_at = 0.0
+        self._draw_s: list[float] = []
         self.draws = 0
         self.crosshair = None
         self.readout = None
@@ -184,10 +195,6 @@ class SliceViewer:
         self._get_window = self._set_window = self._undo = None
         self._hu_range = (-1024.0, 3071.0)
         self._panes = 1
-        for name in ("button_press_event", "motion_notify_event", "button_release_event", "scroll_event"):
-            canvas.mpl_connect(name, self._browser(self._on_event))
-        canvas.mpl_connect("key_press_event", self._browser(self._on_key))
-        canvas.mpl_connect("draw_event", self._on_draw)
 
         self._w_layout = ipw.ToggleButtons(options=[("1 view", 1), ("3 views", 3)], value=1,
                                            style={"button_width": "76px"})
@@ -238,6 +245,7 @@ class SliceViewer:
         if volume is not None and volume.size:
             self._hu_range = (float(volume.min()), float(volume.max()))
         self.crosshair = tuple(int(n) // 2 for n in geom.size)
+        self.widget.volume_size = [int(n) for n in geom.size]
         if plane is not None:
             plane.observe(self._clear_readout, names="value")
 
@@ -248,7 +256,7 @@ class SliceViewer:
 
     @property
     def views(self) -> tuple:
-        """The large view and the two small ones (each with ``plane``, ``index``, ``image``, ``ax``)."""
+        """The large view and the two small ones (each with ``plane``, ``index``, ``image``: its picture)."""
         return (self._main, *self._sides)
 
     def on_undo(self, handler: Callable | None) -> None:
@@ -262,16 +270,9 @@ class SliceViewer:
         if n == self._panes:
             return
         self._panes = n
-        s = self._size_px
         with self.lock:
-            if n == 3:
-                self.figure.set_size_inches(1.5 * s / 100, s / 100, forward=True)
-                self._main.ax.set_position((0, 0, 2 / 3, 1))
-            else:
-                self.figure.set_size_inches(s / 100, s / 100, forward=True)
-                self._main.ax.set_position((0, 0, 1, 1))
             for p in self._sides:
-                p.set_visible(n == 3)
+                p.visible = n == 3
             self._update_sides()
             self._update_crosshair()
         self.redraw()
@@ -294,17 +295,9 @@ class SliceViewer:
 
     def set_circles(self, circles: Sequence[tuple], *, redraw: bool = True) -> None:
         """Draw circles ``(row, col, radius_mm, colour, linestyle)`` (row/col in pixels) over the large view."""
-        from matplotlib.patches import Circle
-
         with self.lock:
-            for c in self._circles:
-                c.remove()
-            self._circles = []
-            rmm, cmm = self._main.pixel_mm
-            for row, col, r_mm, colour, style in circles:
-                patch = Circle((col * cmm, row * rmm), r_mm, fill=False, color=colour, lw=1.5, ls=style, zorder=4)
-                self.ax.add_patch(patch)
-                self._circles.append(patch)
+            self._circles = [[float(r), float(c), float(rad), str(colour), str(style)]
+                             for r, c, rad, colour, style in circles]
         if redraw:
             self.redraw()
 
@@ -313,37 +306,60 @@ class SliceViewer:
         """Show the brush ring at (row, col) pixels with ``radius_mm`` (``row=None`` hides it)."""
         with self.lock:
             if row is None:
-                if not self._cursor.get_visible():
+                if self._cursor is None:
                     return
-                self._cursor.set_visible(False)
+                self._cursor = None
             else:
-                rmm, cmm = self._main.pixel_mm
-                self._cursor.set_center((col * cmm, row * rmm))
-                self._cursor.set_radius(radius_mm)
-                self._cursor.set_color(colour)
-                self._cursor.set_visible(True)
+                self._cursor = [float(row), float(col), float(radius_mm), str(colour)]
         if redraw:
             self.redraw()
 
-    def redraw(self) -> None:
-        """A new frame for the browser.
+    def set_outline(self, points: Sequence[tuple], *, redraw: bool = True) -> None:
+        """Draw the closed outline through ``points`` ((row, col) pixels) over the large view (``[]`` hides it)."""
+        with self.lock:
+            pts = [[float(r), float(c)] for r, c in points]
+            self._outline = pts + pts[:1] if pts else []
+        if redraw:
+            self.redraw()
 
-        While the viewer handles the browser's mouse or keys the frame is
-        drawn and sent at once (one round trip less); otherwise, and when the
-        last frame is younger than :data:`_MIN_FRAME_S` (a fast drag), the
-        browser is asked to fetch one (nothing happens without a browser).
-        """
-        if getattr(self._events, "busy", False) and time.perf_counter() - self._drawn_at > _MIN_FRAME_S:
-            self.widget.draw()
-            self._drawn_at = time.perf_counter()
-        else:
-            self.widget.draw_idle()
+    @property
+    def cursor(self) -> tuple | None:
+        """The brush ring shown: (row, col, radius_mm, colour), or None."""
+        return None if self._cursor is None else tuple(self._cursor)
+
+    def redraw(self) -> None:
+        """Send the browser what changed since the last frame (pictures only when new), in one message."""
+        t0 = time.perf_counter()
+        c = self.widget
+        with self.lock, c.hold_sync():
+            views = (self._main, *self._sides)
+            for n, p in enumerate(views):
+                if p.rgb is not None and p.visible and not p.sent:
+                    setattr(c, f"pic{n}", p.rgb.tobytes())
+                    p.sent = True
+            c.n_panes = self._panes
+            c.width = int(round(1.5 * self._size_px)) if self._panes == 3 else self._size_px
+            c.panes = [p.state() for p in views]
+            c.limits = [None if p.limits is None or not p.visible else [list(p.limits[0]), list(p.limits[1])]
+                        for p in views]
+            c.circles = list(self._circles)
+            c.cursor = None if self._cursor is None else list(self._cursor)
+            c.outline = list(self._outline)
+        self.draws += 1
+        self._draw_s.append(time.perf_counter() - t0)
+        del self._draw_s[:-50]
 
     def png(self) -> bytes:
-        """The figure as PNG bytes (drawn with Agg here, whether or not a browser shows it)."""
-        buf = io.BytesIO()
+        """The views as the browser shows them, as PNG bytes (drawn with PIL here, with or without a browser)."""
+        from .slicepng import views_picture
+
         with self.lock:
-            self.figure.savefig(buf, format="png", facecolor=self.figure.get_facecolor())
+            views = [p for p in (self._main, *self._sides)]
+            w = int(round(1.5 * self._size_px)) if self._panes == 3 else self._size_px
+            img = views_picture(views, self._panes, (w, self._size_px), circles=self._circles,
+                                cursor=self._cursor, outline=self._outline)
+        buf = io.BytesIO()
+        img.save(buf, format="PNG")
         return buf.getvalue()
 
     def on_mouse(self, handler: Callable) -> None:
@@ -351,8 +367,9 @@ class SliceViewer:
 
         ``kind`` is ``"press"``, ``"drag"`` (moved with a button down),
         ``"move"`` (no button), ``"release"``, ``"scroll"`` or ``"leave"``
-        (row and col None). Zoom, pan and window drags are the viewer's and
-        are not passed on; a right click is (on its release).
+        (row and col None); ``event`` a :class:`ViewerEvent`. Zoom, pan and
+        window drags are the viewer's and are not passed on; a right click is
+        (on its release).
         """
         self._handlers.append(handler)
 
@@ -361,24 +378,35 @@ class SliceViewer:
         rmm, cmm = self._main.pixel_mm
         return y_mm / rmm, x_mm / cmm
 
+    def screen_of(self, row: float, col: float, *, pane: int = 0) -> tuple[float, float]:
+        """(x, y) canvas pixels (from the top left) of pixel (row, col) of a view's picture."""
+        p = (self._main, *self._sides)[pane]
+        rect = pane_rects(self._panes, self.widget.width, self.widget.height)[pane]
+        _, (a, d, e, f) = view_transform(rect, p.limits)
+        rmm, cmm = p.pixel_mm
+        return a * col * cmm + e, d * row * rmm + f
+
     @property
     def draw_seconds(self) -> list[float]:
-        """Kernel time of the latest frames (at most 50): Agg drawing, PNG encoding and sending, s each."""
-        return list(self.widget.__dict__.get("_ctkit_draw_s", ()))
+        """Kernel time of the latest frames (at most 50): the state and pictures packed and sent, s each."""
+        return list(self._draw_s)
 
     # -- zoom, pan, window -------------------------------------------------------------------------
     def view_limits(self, pane: int = 0) -> tuple[tuple[float, float], tuple[float, float]]:
         """(xlim, ylim) of a view in mm (0: the large one; 1, 2: the small ones); flipped axes run backwards."""
-        ax = (self._main, *self._sides)[pane].ax
-        return tuple(float(v) for v in ax.get_xlim()), tuple(float(v) for v in ax.get_ylim())
+        lim = (self._main, *self._sides)[pane].limits
+        return tuple(float(v) for v in lim[0]), tuple(float(v) for v in lim[1])
 
     def zoom(self, factor: float, centre_mm=None, *, pane: int = 0, redraw: bool = True) -> None:
-        """Zoom a view by ``factor`` (> 1: closer) about ``centre_mm`` (x, y) (default: the view's centre)."""
+        """Zoom a view by ``factor`` (> 1: closer) about ``centre_mm`` (x, y) (default: the view's centre).
+
+        The browser zooms the same way at the mouse (Ctrl or Alt + wheel).
+        """
         p = (self._main, *self._sides)[pane]
         if p.full is None:
             return
         with self.lock:
-            (x0, x1), (y0, y1) = p.ax.get_xlim(), p.ax.get_ylim()
+            (x0, x1), (y0, y1) = p.limits
             cx, cy = ((x0 + x1) / 2, (y0 + y1) / 2) if centre_mm is None else centre_mm
             smallest = min(abs(x1 - x0), abs(y1 - y0))
             factor = float(factor)
@@ -398,8 +426,8 @@ class SliceViewer:
         if p.full is None:
             return
         with self.lock:
-            xl = pan_limits(p.ax.get_xlim(), dx_mm, full=p.full[0])
-            yl = pan_limits(p.ax.get_ylim(), dy_mm, full=p.full[1])
+            xl = pan_limits(p.limits[0], dx_mm, full=p.full[0])
+            yl = pan_limits(p.limits[1], dy_mm, full=p.full[1])
             self._set_limits(p, xl, yl)
         if redraw:
             self.redraw()
@@ -444,58 +472,47 @@ class SliceViewer:
             self.redraw()
 
     # -- internals ---------------------------------------------------------------------------------
-    def _browser(self, handler):
-        """``handler`` of the browser's events, during which :meth:`redraw` draws at once."""
-
-        @functools.wraps(handler)
-        def run(event):
-            self._events.busy = True
-            try:
-                handler(event)
-            finally:
-                self._events.busy = False
-
-        return run
-
     def _main_slice(self):
         if self._plane_w is None or self._slice_w is None:
             return None, None
         return self._plane_w.value, int(self._slice_w.value)
 
     def _set_pane(self, p: _Pane, plane, index, rgb, pixel_mm) -> None:
+        rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
         rows, cols = rgb.shape[:2]
         rmm, cmm = float(pixel_mm[0]), float(pixel_mm[1])
-        extent = (-0.5 * cmm, (cols - 0.5) * cmm, (rows - 0.5) * rmm, -0.5 * rmm)
         new_grid = (rows, cols) != p.shape or (rmm, cmm) != p.pixel_mm or plane != p.plane
-        if p.image is None:
-            p.image = p.ax.imshow(rgb, extent=extent, interpolation="nearest", origin="upper", aspect="equal",
-                                  zorder=1)
-        else:
-            p.image.set_data(rgb)
-            if new_grid:
-                p.image.set_extent(extent)
+        if not (p.sent and p.rgb is not None and p.rgb.shape == rgb.shape and np.array_equal(p.rgb, rgb)):
+            p.rgb, p.sent = rgb, False  # a new picture for the browser
         p.index = index
         if new_grid:
+            x = (-0.5 * cmm, (cols - 0.5) * cmm)
+            y = ((rows - 0.5) * rmm, -0.5 * rmm)  # row 0 at the top
             fc, fr = (False, False) if self._geom is None or plane is None else screen_flips(self._geom.direction,
                                                                                              plane)
-            xl = (extent[1], extent[0]) if fc else (extent[0], extent[1])
-            yl = (extent[3], extent[2]) if fr else (extent[2], extent[3])
+            xl = (x[1], x[0]) if fc else x
+            yl = (y[1], y[0]) if fr else y
             p.shape, p.pixel_mm, p.plane, p.full = (rows, cols), (rmm, cmm), plane, (xl, yl)
-            letters = ({} if self._geom is None or plane is None
-                       else orientation_labels(self._geom.direction, plane, (fc, fr)))
-            for side, text in p.letters.items():
-                text.set_text(letters.get(side, ""))
+            p.letters = ({} if self._geom is None or plane is None
+                         else orientation_labels(self._geom.direction, plane, (fc, fr)))
             self._set_limits(p, *self._limits.get(plane, p.full), remember=False)
-            p.ax.apply_aspect()  # mouse positions map right before the first draw too
 
     def _set_limits(self, p: _Pane, xl, yl, *, remember: bool = True) -> None:
-        p.ax.set_xlim(*xl)
-        p.ax.set_ylim(*yl)
+        p.limits = ((float(xl[0]), float(xl[1])), (float(yl[0]), float(yl[1])))
         if remember and p.plane is not None:
-            if (tuple(xl), tuple(yl)) == p.full:
+            if p.limits == p.full:
                 self._limits.pop(p.plane, None)
             else:
-                self._limits[p.plane] = (tuple(xl), tuple(yl))
+                self._limits[p.plane] = p.limits
+
+    def _on_limits(self, change) -> None:
+        """The browser zoomed or panned a view."""
+        with self.lock:
+            for p, lim in zip((self._main, *self._sides), change["new"] or ()):
+                if lim is not None and p.full is not None and p.visible:
+                    (x0, x1), (y0, y1) = lim
+                    if ((float(x0), float(x1)), (float(y0), float(y1))) != p.limits:
+                        self._set_limits(p, (x0, x1), (y0, y1))
 
     def _side_planes(self):
         plane, _ = self._main_slice()
@@ -507,39 +524,27 @@ class SliceViewer:
             return
         for p, plane in zip(self._sides, self._side_planes()):
             index = self.crosshair[NORMAL[plane]]
-            self._set_pane(p, plane, index, self._render(plane, index),
-                           plane_spacing(self._geom.spacing, plane))
+            self._set_pane(p, plane, index, self._render(plane, index), plane_spacing(self._geom.spacing, plane))
 
     def _update_crosshair(self) -> None:
         if self.crosshair is None or self._geom is None:
             return
         for p in (self._main, *self._sides):
             on = p.plane is not None and p.full is not None and (self._panes == 3 or p is not self._main)
+            on = on and p.visible
             if on:
                 row, col, _ = index_to_plane(self._geom.size, p.plane, self.crosshair)
-                rmm, cmm = p.pixel_mm
-                p.hline.set_ydata([row * rmm, row * rmm])
-                p.vline.set_xdata([col * cmm, col * cmm])
-            p.hline.set_visible(on)
-            p.vline.set_visible(on)
+                p.cross = (row, col)
+            else:
+                p.cross = None
 
-    def _pane_of(self, event):
-        if event.inaxes is None:
+    def _pixel(self, p: _Pane, row, col):
+        if row is None or col is None or p.shape is None:
             return None
-        for n, p in enumerate((self._main, *self._sides)):
-            if event.inaxes is p.ax and p.ax.get_visible() and p.shape is not None:
-                return n
-        return None
-
-    def _pixel(self, p: _Pane, event):
-        if event.xdata is None:
-            return None
-        rmm, cmm = p.pixel_mm
-        row, col = event.ydata / rmm, event.xdata / cmm
         rows, cols = p.shape
         if not (-0.5 <= row <= rows - 0.5 and -0.5 <= col <= cols - 0.5):
             return None
-        return row, col
+        return float(row), float(col)
 
     def _read_out(self, p: _Pane, rc) -> None:
         if rc is None or self._geom is None or p.plane is None:
@@ -567,42 +572,46 @@ class SliceViewer:
         for h in list(self._handlers):
             h(kind, row, col, event)
 
-    def _on_event(self, event) -> None:
+    def _on_msg(self, widget, content, buffers) -> None:
+        """A message of the browser: the mouse over the views or a key."""
+        if content.get("type") == "key":
+            self._on_key(str(content.get("key") or ""))
+        elif content.get("type") == "mouse":
+            n = content.get("pane")
+            event = ViewerEvent(kind=str(content.get("kind")), button=int(content.get("button") or 0),
+                                buttons=int(content.get("buttons") or 0), step=float(content.get("step") or 0),
+                                modifiers=tuple(content.get("modifiers") or ()), x=float(content.get("x") or 0),
+                                y=float(content.get("y") or 0), pane=None if n is None else int(n))
+            self._on_event(event, content.get("row"), content.get("col"))
+
+    def _on_event(self, event: ViewerEvent, row, col) -> None:
         if self._main.shape is None:
             return
-        name = event.name
-        n = self._pane_of(event)
+        kind, n = event.kind, event.pane
+        p = None
+        if n is not None and 0 <= n < 3 and (n == 0 or self._panes == 3):
+            p = (self._main, *self._sides)[n]
+        rc = None if p is None else self._pixel(p, row, col)
         g = self._gesture
-        if g is not None and name in ("motion_notify_event", "button_release_event"):
-            self._gesture_step(g, event, done=name == "button_release_event")
+        if g is not None and kind in ("move", "release"):
+            self._gesture_step(g, event, done=kind == "release")
             return
-        p = None if n is None else (self._main, *self._sides)[n]
-        rc = None if p is None else self._pixel(p, event)
-        mods = set(getattr(event, "modifiers", None) or ())
-        if name == "scroll_event":
+        if kind == "scroll":
             if rc is None:
                 return
-            if mods & {"ctrl", "alt", "cmd", "meta"}:
-                self.zoom(_ZOOM_STEP ** float(np.sign(event.step or 0)), (event.xdata, event.ydata), pane=n)
-            elif n == 0:
+            if n == 0:
                 self._emit("scroll", rc, event)
             else:
-                self._step_side(n, int(np.sign(event.step or 0)))
+                self._step_side(n, int(np.sign(event.step)))
             return
-        if name == "button_press_event":
+        if kind == "press":
             if rc is None:
                 return
-            button = int(getattr(event, "button", 1) or 1)
-            if button == 2 or (button == 1 and "ctrl" in mods):
-                self._gesture = {"kind": "pan", "pane": n, "start": (event.x, event.y),
-                                 "inv": p.ax.transData.inverted().frozen(),
-                                 "lims": (p.ax.get_xlim(), p.ax.get_ylim())}
-                return
-            if button == 3:
+            if event.button == 3:
                 self._gesture = {"kind": "window", "pane": n, "start": (event.x, event.y), "moved": False,
                                  "window": self.window(), "press": (rc, event)}
                 return
-            if button == 1 and self._geom is not None and p.plane is not None:
+            if event.button == 1 and self._geom is not None and p.plane is not None:
                 ijk = crosshair_from_pixel(self._geom.size, p.plane, p.index, *rc)
                 if n == 0:
                     self._move_in_plane(ijk)
@@ -612,13 +621,19 @@ class SliceViewer:
             if n == 0:
                 self._emit("press", rc, event)
             return
-        if name == "button_release_event":
+        if kind == "release":
             if n == 0:
                 self._emit("release", rc, event)
             return
-        # motion without a gesture of the viewer
+        if kind == "leave":
+            self._read_out(self._main, None)
+            if self._hovering_main:
+                self._hovering_main = False
+                self._emit("leave", None, event)
+            return
+        # a move without a gesture of the viewer
         self._read_out(p, rc) if p is not None else self._read_out(self._main, None)
-        dragging = bool(getattr(event, "buttons", None))
+        dragging = bool(event.buttons)
         if n == 0 and rc is not None:
             self._hovering_main = True
             self._emit("drag" if dragging else "move", rc, event)
@@ -644,37 +659,24 @@ class SliceViewer:
         ijk[a] = ijk[a] + step
         self.move_crosshair(ijk)
 
-    def _gesture_step(self, g: dict, event, *, done: bool) -> None:
-        n = g["pane"]
-        p = (self._main, *self._sides)[n]
-        if g["kind"] == "pan":
-            if event.x is not None:
-                a = g["inv"].transform(g["start"])
-                b = g["inv"].transform((event.x, event.y))
-                (x0, x1), (y0, y1) = g["lims"]
-                dx, dy = a[0] - b[0], a[1] - b[1]
-                with self.lock:
-                    self._set_limits(p, pan_limits((x0, x1), dx, full=p.full[0]), pan_limits((y0, y1), dy,
-                                                                                              full=p.full[1]))
-                self.redraw()
-        else:
-            dx, dy = event.x - g["start"][0], event.y - g["start"][1]
-            if abs(dx) > _CLICK_PX or abs(dy) > _CLICK_PX:
-                g["moved"] = True
-            if g["moved"] and g["window"] is not None:
-                hu_per_px = max(1.0, (self._hu_range[1] - self._hu_range[0]) / 400.0)
-                with contextlib.suppress(Exception):
-                    self._w_preset.value = "window"
-                self._set_window(drag_window(g["window"], dx, -dy, hu_per_px=hu_per_px))
-            if done and not g["moved"] and n == 0:  # a right click: the widget's
-                rc, press = g["press"]
-                self._emit("press", rc, press)
-                self._emit("release", rc, event)
+    def _gesture_step(self, g: dict, event: ViewerEvent, *, done: bool) -> None:
+        dx, dy = event.x - g["start"][0], event.y - g["start"][1]  # canvas pixels, y down
+        if abs(dx) > _CLICK_PX or abs(dy) > _CLICK_PX:
+            g["moved"] = True
+        if g["moved"] and g["window"] is not None and self._set_window is not None:
+            hu_per_px = max(1.0, (self._hu_range[1] - self._hu_range[0]) / 400.0)
+            with contextlib.suppress(Exception):
+                self._w_preset.value = "window"
+            self._set_window(drag_window(g["window"], dx, dy, hu_per_px=hu_per_px))
+        if done and not g["moved"] and g["pane"] == 0:  # a right click: the widget's
+            rc, press = g["press"]
+            self._emit("press", rc, press)
+            self._emit("release", rc, event)
         if done:
             self._gesture = None
 
-    def _on_key(self, event) -> None:
-        key = (event.key or "").lower()
+    def _on_key(self, key: str) -> None:
+        key = key.lower()
         if key in ("ctrl+z", "cmd+z", "meta+z"):
             if self._undo is not None:
                 self._undo()
@@ -697,13 +699,8 @@ class SliceViewer:
         if change["new"] != "window":
             self.set_window(change["new"])
 
-    def _on_draw(self, event) -> None:
-        self.draws += 1
-
     def close(self) -> None:
         """Close the canvas and the viewer's controls."""
-        with contextlib.suppress(Exception):
-            self._manager.toolbar.close()
         for w in (self.widget, self._w_layout, self._w_preset, self._w_reset, self._w_readout, self.bar,
                   self.panel):
             w.close()

@@ -16,7 +16,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["LETTERS", "axis_letter", "crosshair_slices", "crosshair_from_pixel", "full_range_window",
-           "pan_limits", "plane_axes", "screen_flips", "orientation_labels", "drag_window", "zoom_limits"]
+           "pan_limits", "pane_rects", "plane_axes", "screen_flips", "orientation_labels", "drag_window",
+           "view_transform", "zoom_limits"]
 
 #: Letter of the world direction +x, -x, +y, -y, +z, -z (LPS).
 LETTERS = {(0, 1): "L", (0, -1): "R", (1, 1): "P", (1, -1): "A", (2, 1): "S", (2, -1): "I"}
@@ -206,3 +207,44 @@ def crosshair_slices(ijk) -> dict[str, int]:
     """
     i, j, k = (int(v) for v in ijk)
     return {"axial": k, "coronal": j, "sagittal": i}
+
+
+def pane_rects(n_panes: int, width: int, height: int) -> list:
+    """(x, y, w, h) canvas pixels (y down) of each view: the large one, then the two small ones (None in one view).
+
+    The three-view layout puts the large view on the left two thirds and
+    the two small ones above each other on the right (``slices.js`` lays
+    the canvas out the same way).
+
+    Examples
+    --------
+    >>> pane_rects(3, 630, 420)
+    [(0, 0, 420, 420), (420, 0, 210, 210), (420, 210, 210, 210)]
+    """
+    if n_panes != 3:
+        return [(0, 0, int(width), int(height)), None, None]
+    big, half = int(round(width * 2 / 3)), int(round(height / 2))
+    return [(0, 0, big, int(height)), (big, 0, int(width) - big, half), (big, half, int(width) - big,
+                                                                            int(height) - half)]
+
+
+def view_transform(rect, limits) -> tuple[tuple[float, float, float, float], tuple[float, float, float, float]]:
+    """Where a view's ``limits`` ((x0, x1), (y0, y1) mm) land in its ``rect``: the box and the mm -> pixel map.
+
+    The box (x, y, w, h) has equal mm per pixel along both axes and is
+    centred in the rectangle; the map (a, d, e, f) gives canvas pixels
+    ``(a * x + e, d * y + f)`` (y down; x0 at the left, y0 at the bottom
+    edge, so a flipped axis runs backwards).
+
+    Examples
+    --------
+    >>> view_transform((0, 0, 200, 100), ((0.0, 10.0), (10.0, 0.0)))
+    ((50.0, 0.0, 100.0, 100.0), (10.0, 10.0, 50.0, 0.0))
+    """
+    rx, ry, rw, rh = (float(v) for v in rect)
+    (x0, x1), (y0, y1) = ((float(a), float(b)) for a, b in limits)
+    s = min(rw / abs(x1 - x0), rh / abs(y1 - y0))
+    bw, bh = s * abs(x1 - x0), s * abs(y1 - y0)
+    bx, by = rx + (rw - bw) / 2, ry + (rh - bh) / 2
+    ax, ay = bw / (x1 - x0), bh / (y1 - y0)
+    return (bx, by, bw, bh), (ax, -ay, bx - x0 * ax, by + y1 * ay)
