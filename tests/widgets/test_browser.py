@@ -78,7 +78,7 @@ def lab(tmp_path):
         yield {"url": url, "token": token, "root": root, "tmp": tmp_path}
 
 
-#: The threshold widget's slice viewer: its canvas (the first one; ipympl lays a second, clear one on top).
+#: The threshold widget's slice viewer: its canvas.
 OVERLAY = ".ctkit-threshold-canvas canvas"
 OVERLAY_READY = ("() => { const c = document.querySelector('.ctkit-threshold-canvas canvas');"
                  " return c !== null && c.width > 0 && [...document.querySelectorAll('img.ctkit-3d-view')]"

@@ -4,7 +4,7 @@ islands, undo) and watch the 3-D view of the label follow.
 
 Same set-up as ``test_browser.py`` (its private JupyterLab fixture, Debian's
 Chromium driven by Playwright, Lab's default settings): the mouse events go
-from ipympl's canvas in the browser over the widget's comm to the kernel,
+from the slice viewer's canvas in the browser over the widget's comm to the kernel,
 which paints through the edit log and sends the new slice back.
 """
 
@@ -53,7 +53,7 @@ def test_paint_one_stroke_with_the_mouse_in_jupyterlab(lab):  # noqa: F811 - the
         while time.monotonic() < end and (_pixels(canvas).min(axis=2) > 200).mean() < 0.05:
             time.sleep(0.1)
         before = _pixels(canvas)
-        assert (before.min(axis=2) > 200).mean() > 0.05, "the slice never showed in the ipympl canvas"
+        assert (before.min(axis=2) > 200).mean() > 0.05, "the slice never showed in the viewer's canvas"
         info.wait_for(state="visible", timeout=10_000)
         assert _count(info.inner_text()) == 0
 

@@ -2,7 +2,7 @@
 
 Same set-up as ``test_browser_edit.py`` (the private JupyterLab of
 ``test_browser.py``, comms over subshells, Debian's Chromium): the clicks go
-from ipympl's canvas over the widget's comm to the kernel, the label is
+from the slice viewer's canvas over the widget's comm to the kernel, the label is
 chosen in the widget's dropdown, and the Run button grows the labels in a
 background thread whose slice and 3-D views come back to the page.
 """
@@ -50,7 +50,7 @@ def test_click_two_seeds_and_grow_them_in_jupyterlab(lab):  # noqa: F811 - the f
         end = time.monotonic() + 30  # the first frame: the blocks grey on black
         while time.monotonic() < end and (_pixels(canvas).max(axis=2) > 60).mean() < 0.05:
             time.sleep(0.1)
-        assert (_pixels(canvas).max(axis=2) > 60).mean() > 0.05, "the slice never showed in the ipympl canvas"
+        assert (_pixels(canvas).max(axis=2) > 60).mean() > 0.05, "the slice never showed in the viewer's canvas"
         box = canvas.bounding_box()
         # the 60 x 40 voxel slice (120 x 80 mm) fills the width of the square figure, centred in height
 

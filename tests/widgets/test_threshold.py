@@ -27,7 +27,7 @@ CENTRE_IDX = np.array([20.0, 18.0, 10.0])  # (x, y, z) voxel of both balls' cent
 
 def shown(w) -> bytes:
     """PNG of the picture in the slice viewer's large view (what the page's canvas shows, unzoomed)."""
-    return png_bytes(w.slice_viewer.views[0].image.get_array())
+    return png_bytes(w.slice_viewer.views[0].image)
 
 
 def balls() -> sitk.Image:
@@ -129,11 +129,11 @@ def test_slice_viewer_window_wheel_and_three_views(widget):
     key(widget, css, "ArrowDown")
     assert widget.get_view()["index"] == 10
     widget.slice_viewer.set_panes(3)
-    coronal = widget.slice_viewer.views[1].image.get_array()
+    coronal = widget.slice_viewer.views[1].image
     assert widget.slice_viewer.views[1].plane == "coronal"
     assert int((coronal[..., 2].astype(int) - coronal[..., 0] > 30).sum()) > 20  # the range is drawn there too
     widget.set_params(lower=2000)  # nothing in range: the small views follow
-    coronal = widget.slice_viewer.views[1].image.get_array()
+    coronal = widget.slice_viewer.views[1].image
     assert int((coronal[..., 2].astype(int) - coronal[..., 0] > 30).sum()) == 0
     assert pixels(widget.overlay_png()).shape[1] > 1.4 * pixels(widget.overlay_png()).shape[0]
 
