@@ -508,7 +508,7 @@ class EditWidget(EditTools, SliceParams, QuietControls):
                 rows.append([self.surface_png()])
             info = re.sub(r"<[^>]+>", "", self._w_3d_info.value).strip()
         if info:
-            rows.append([text_png(info, max(int(self._canvas.figure.bbox.width), 6 * len(info) + 12))])
+            rows.append([text_png(info, max(int(self._canvas.widget.width), 6 * len(info) + 12))])
         return tiles_png(rows)
 
     def refresh(self) -> None:
