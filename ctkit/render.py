@@ -14,7 +14,8 @@ from .errors import ParameterError
 
 __all__ = ["WINDOWS", "PLANES", "LABEL_COLOURS", "prefer_egl", "slice_planes", "save_slices_png", "window_to_uint8", "plane_of",
            "plane_shape", "plane_spacing", "plane_to_index", "index_to_plane", "plane_voxel", "slice_rgb",
-           "sphere_circles", "render_rgb", "render_png", "off_screen"]
+           "sphere_circles", "render_rgb", "render_png", "off_screen", "LETTERS", "axis_letter", "plane_axes",
+           "screen_flips", "orientation_labels", "radiological", "draw_letters"]
 
 #: Display windows as (level, width) in HU.
 WINDOWS = {"bone": (400.0, 1800.0), "soft": (40.0, 400.0), "lung": (-600.0, 1500.0)}
@@ -112,6 +113,117 @@ def plane_of(arr: np.ndarray, plane: str, index: int) -> np.ndarray:
     return arr[::-1, :, index]
 
 
+# --------------------------------------------------------------------------- radiological orientation
+# A plane's picture as plane_of gives it is drawn in radiological orientation by flipping its
+# columns and/or rows as the direction matrix says: anterior (or superior) at the top, the
+# patient's left on the right of the screen. World axes are SimpleITK's and DICOM's (LPS):
+# +x towards the patient's left, +y posterior, +z superior.
+
+#: Letter of the world direction +x, -x, +y, -y, +z, -z (LPS).
+LETTERS = {(0, 1): "L", (0, -1): "R", (1, 1): "P", (1, -1): "A", (2, 1): "S", (2, -1): "I"}
+
+def axis_letter(vector) -> str:
+    """Letter of the world direction closest to ``vector`` (its largest component and its sign).
+
+    Examples
+    --------
+    >>> axis_letter((0, -1, 0)), axis_letter((0.2, 0.1, -0.9))
+    ('A', 'I')
+    """
+    v = np.asarray(vector, float)
+    a = int(np.argmax(np.abs(v)))
+    return LETTERS[(a, 1 if v[a] >= 0 else -1)]
+
+
+def plane_axes(direction, plane: str) -> tuple[np.ndarray, np.ndarray]:
+    """World directions of a plane picture's columns (to the right) and rows (downwards), unit vectors.
+
+    ``direction`` is the image's 3x3 direction matrix (9 numbers, row major,
+    as SimpleITK gives it): its columns are the world directions of the i,
+    j and k voxel axes.
+
+    Examples
+    --------
+    >>> [v.tolist() for v in plane_axes((1, 0, 0, 0, 1, 0, 0, 0, 1), "coronal")]
+    [[1.0, 0.0, 0.0], [-0.0, -0.0, -1.0]]
+    """
+    d = np.asarray(direction, float).reshape(3, 3)
+    i, j, k = d[:, 0], d[:, 1], d[:, 2]
+    if plane == "axial":
+        return i, j
+    if plane == "coronal":
+        return i, -k
+    return j, -k
+
+
+def screen_flips(direction, plane: str) -> tuple[bool, bool]:
+    """(flip columns, flip rows) that put a plane's picture in radiological orientation.
+
+    Columns run to the patient's left (for the sagittal plane: posterior);
+    rows run down to posterior (axial) or inferior (coronal, sagittal). The
+    axis of the picture whose direction is mostly along the wanted world
+    axis is flipped when it points the other way; an image whose voxel axes
+    are permuted against the world axes keeps its picture and gets the
+    letters of what it shows (:func:`orientation_labels`).
+
+    Examples
+    --------
+    >>> screen_flips((1, 0, 0, 0, 1, 0, 0, 0, 1), "axial")
+    (False, False)
+    >>> screen_flips((-1, 0, 0, 0, -1, 0, 0, 0, 1), "axial")
+    (True, True)
+    >>> screen_flips((1, 0, 0, 0, 1, 0, 0, 0, -1), "coronal")
+    (False, True)
+    """
+    cols, rows = plane_axes(direction, plane)
+    want_col, want_row = {"axial": (0, 1), "coronal": (0, 2), "sagittal": (1, 2)}[plane]
+    want_sign_row = 1 if plane == "axial" else -1  # down the screen: posterior (+y) or inferior (-z)
+
+    def flip(v, axis, sign):
+        a = int(np.argmax(np.abs(v)))
+        return bool(a == axis and np.sign(v[a]) != sign)
+
+    return flip(cols, want_col, 1), flip(rows, want_row, want_sign_row)
+
+
+def orientation_labels(direction, plane: str, flips=None) -> dict[str, str]:
+    """Letters at the ``left``, ``right``, ``top`` and ``bottom`` edges of a plane's picture on the screen.
+
+    ``flips`` is (flip columns, flip rows) as the screen shows the picture
+    (default: :func:`screen_flips`).
+
+    Examples
+    --------
+    >>> orientation_labels((1, 0, 0, 0, 1, 0, 0, 0, 1), "axial")
+    {'left': 'R', 'right': 'L', 'top': 'A', 'bottom': 'P'}
+    >>> orientation_labels((1, 0, 0, 0, 1, 0, 0, 0, 1), "sagittal")
+    {'left': 'A', 'right': 'P', 'top': 'S', 'bottom': 'I'}
+    """
+    cols, rows = plane_axes(direction, plane)
+    fc, fr = screen_flips(direction, plane) if flips is None else flips
+    right = -cols if fc else cols
+    down = -rows if fr else rows
+    return {"left": axis_letter(-right), "right": axis_letter(right), "top": axis_letter(-down),
+            "bottom": axis_letter(down)}
+
+
+def radiological(picture: np.ndarray, direction, plane: str) -> np.ndarray:
+    """``picture`` (a plane as :func:`plane_of` gives it, rows first) flipped as :func:`screen_flips` says.
+
+    Examples
+    --------
+    >>> radiological(np.array([[1, 2], [3, 4]]), (1, 0, 0, 0, -1, 0, 0, 0, 1), "axial").tolist()
+    [[3, 4], [1, 2]]
+    """
+    fc, fr = screen_flips(direction, plane)
+    out = picture
+    if fr:
+        out = out[::-1]
+    if fc:
+        out = out[:, ::-1]
+    return out
+
+
 # --------------------------------------------------------------------------- plane geometry
 
 def plane_shape(size_xyz, plane: str) -> tuple[int, int]:
@@ -203,13 +315,20 @@ def render_rgb(volume_arr, plane, index, *, level, width, labels_arr=None, opaci
 
 
 def render_png(volume_arr, spacing, plane, index, *, level, width, labels_arr=None, opacity=0.45,
-               max_size=512) -> bytes:
-    """PNG bytes of one windowed plane, scaled to square pixels in mm, labels blended in colour."""
+               max_size=512, direction=None) -> bytes:
+    """PNG bytes of one windowed plane, scaled to square pixels in mm, labels blended in colour.
+
+    With the volume's ``direction`` (9 numbers) the picture is flipped into
+    radiological orientation (:func:`radiological`); without it, it is as
+    :func:`plane_of` gives it.
+    """
     import io
 
     from PIL import Image
 
     rgb = render_rgb(volume_arr, plane, index, level=level, width=width, labels_arr=labels_arr, opacity=opacity)
+    if direction is not None:
+        rgb = np.ascontiguousarray(radiological(rgb, direction, plane))
     row_mm, col_mm = plane_spacing(spacing, plane)
     h_mm, w_mm = rgb.shape[0] * row_mm, rgb.shape[1] * col_mm
     scale = max_size / max(h_mm, w_mm)
@@ -222,11 +341,21 @@ def render_png(volume_arr, spacing, plane, index, *, level, width, labels_arr=No
 
 # --------------------------------------------------------------------------- pictures of volumes
 
-def slice_planes(volume: sitk.Image, *, index=None) -> dict[str, tuple[np.ndarray, float]]:
+def slice_planes(volume: sitk.Image, *, index=None, orient: bool = True) -> dict[str, tuple[np.ndarray, float]]:
     """Axial, coronal and sagittal planes through ``index`` (x, y, z; default: centre).
 
     Returns name -> (2-D array with rows going down the picture, pixel aspect
-    height/width for display).
+    height/width for display). With ``orient`` (the default) each plane is
+    flipped into radiological orientation as the volume's direction matrix
+    says (:func:`radiological`; :func:`orientation_labels` gives the letters
+    at its edges); without it the planes are as :func:`plane_of` gives them.
+
+    Examples
+    --------
+    >>> from ctkit.convert import array_to_image
+    >>> img = array_to_image(np.arange(24, dtype=np.int16).reshape(2, 3, 4), direction=(1, 0, 0, 0, -1, 0, 0, 0, 1))
+    >>> slice_planes(img, index=(0, 0, 0))["axial"][0][:, 0].tolist()  # j runs to anterior: shown upwards
+    [8, 4, 0]
     """
     g = geometry(volume)
     i, j, k = (s // 2 for s in g.size) if index is None else (int(v) for v in index)
@@ -235,11 +364,23 @@ def slice_planes(volume: sitk.Image, *, index=None) -> dict[str, tuple[np.ndarra
             raise ParameterError(f"slice index {v} along axis {'xyz'[axis]} is outside 0..{n - 1}")
     arr = image_to_array(volume)  # [z, y, x]
     sx, sy, sz = g.spacing
-    return {
+    planes = {
         "axial": (plane_of(arr, "axial", k), sy / sx),
         "coronal": (plane_of(arr, "coronal", j), sz / sx),
         "sagittal": (plane_of(arr, "sagittal", i), sz / sy),
     }
+    if orient:
+        planes = {name: (radiological(pic, g.direction, name), aspect) for name, (pic, aspect) in planes.items()}
+    return planes
+
+
+def draw_letters(ax, letters: dict) -> None:
+    """The orientation letters (:func:`orientation_labels`) at the edges of a matplotlib image axes."""
+    style = dict(transform=ax.transAxes, color="yellow", fontsize=10, fontweight="bold")
+    for side, (x, y, ha, va) in {"left": (0.01, 0.5, "left", "center"), "right": (0.99, 0.5, "right", "center"),
+                                 "top": (0.5, 0.99, "center", "top"), "bottom": (0.5, 0.01, "center", "bottom")}.items():
+        if letters.get(side):
+            ax.text(x, y, letters[side], ha=ha, va=va, **style)
 
 
 def save_slices_png(volume: sitk.Image, path: str | os.PathLike, *, window="bone", index=None,
@@ -275,6 +416,7 @@ def save_slices_png(volume: sitk.Image, path: str | os.PathLike, *, window="bone
             lab = overlay[name][0].astype(float)
             ax.imshow(np.ma.masked_equal(lab, 0), cmap="tab10", vmin=0, vmax=10, alpha=0.45,
                       aspect=aspect, interpolation="nearest")
+        draw_letters(ax, orientation_labels(volume.GetDirection(), name))
         ax.set_title(name)
         ax.set_axis_off()
     if title:

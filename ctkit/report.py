@@ -23,6 +23,7 @@ import numpy as np
 
 from ._atomic import atomic_path
 from .errors import InputError, MissingDependencyError
+from .render import draw_letters
 
 __all__ = ["write_report", "build_report", "load_run", "Scene3D", "scene", "export_notebook"]
 
@@ -120,6 +121,8 @@ def _fig_slices(a: dict) -> str:
             lab = a[f"labels_{name}"].astype(float)
             ax.imshow(np.ma.masked_equal(lab, 0), cmap="autumn", alpha=0.45, aspect=float(a[f"aspect_{name}"]),
                       interpolation="nearest", vmin=0, vmax=max(1.0, float(lab.max())))
+        if f"letters_{name}" in a:  # runs saved before the letters were recorded have none
+            draw_letters(ax, dict(zip(("left", "right", "top", "bottom"), (str(x) for x in a[f"letters_{name}"]))))
         ax.set_title(name)
         ax.set_axis_off()
     fig.tight_layout()

@@ -204,7 +204,7 @@ class VolumeViewer:
         p = self.get_params()
         level, width = p["window"]
         return render_png(self._arr, self._geom.spacing, p["plane"], p["index"], level=level, width=width,
-                          labels_arr=self._labels, opacity=p["opacity"])
+                          labels_arr=self._labels, opacity=p["opacity"], direction=self._geom.direction)
 
     def _render(self, plane: str, index: int) -> np.ndarray:
         """(rows, cols, 3) uint8 picture of any slice with the current window and labels."""

@@ -5,11 +5,19 @@ orientation, the shape and dtype of ``matrix.dat``), ``matrix.dat`` (raw int16
 HU, C order [z, y, x]), ``mask_N.plist``/``mask_N.dat`` (uint8, one voxel of
 padding before each axis, 255 inside) and ``surface_N.plist``/``surface_N.vtp``.
 
-ctkit returns the volume and masks as stored (x = i * sx, y = j * sy,
-z = k * sz; identity direction, origin 0). InVesalius stores its surfaces in
-its display frame, where y is negated (y = -j * sy); ctkit mirrors them back
-into the volume's frame and reverses their triangles so that normals still
-point outward, so the surfaces overlay the volume without any transform.
+ctkit returns the volume and masks in the world frame InVesalius stores its
+surfaces in: x = i * sx, y = -j * sy, z = k * sz (origin 0, direction
+diag(1, -1, 1)), so that the surfaces overlay the volume as they are.
+InVesalius reverses the rows of every axial DICOM slice when it imports a
+series (VTK draws row 0 at the bottom; its ``dcm2memmap``), so that its j
+axis runs from the back of the head towards the face: anterior, -y in
+SimpleITK's LPS frame. On the sample head CT the headrest lies at the lowest
+j (0-110, behind the head) and the face and teeth at j = 180-230; k runs
+from the upper teeth up to the vertex (+z, superior). The i axis is the DICOM columns', which InVesalius keeps:
+the patient's left (+x) for a standard axial acquisition (the project does
+not record the scanner's orientation, so this is what can be known). A
+viewer that follows the direction matrix then shows the face at the top of
+the axial view, the patient's right on the left of the screen.
 """
 
 from __future__ import annotations
@@ -36,6 +44,9 @@ if TYPE_CHECKING:  # pyvista loads only when a project holds surfaces
     import pyvista as pv
 
 _AXIAL = 1  # InVesalius' orientation code for axial acquisitions
+
+#: Direction matrix of an axial InVesalius project's volume (row major): its j axis runs to anterior (-y).
+INV3_DIRECTION = (1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -94,15 +105,14 @@ def _read_polydata(path: Path) -> pv.PolyData:
     return pv.read(path)
 
 
-def _from_display_frame(mesh: pv.PolyData) -> pv.PolyData:
-    """Mirror y (InVesalius' display frame) and reverse triangles to keep them outward."""
+def _triangles_only(mesh: pv.PolyData) -> pv.PolyData:
+    """The surface's points and triangles (InVesalius' stored normals and id arrays left behind)."""
     import pyvista as pv
 
+    tri = mesh.triangulate().clean()
     out = pv.PolyData()
-    pts = np.array(mesh.points, dtype=np.float64)
-    pts[:, 1] *= -1.0
-    faces = mesh.regular_faces[:, ::-1]
-    out.points = pts
+    out.points = np.array(tri.points, dtype=np.float64)
+    faces = tri.regular_faces
     out.faces = np.column_stack([np.full(len(faces), 3), faces]).ravel()
     return out
 
@@ -174,7 +184,7 @@ def _read_project(tar: tarfile.TarFile, p: Path) -> Inv3Project:
             "projects only. Export the volume from InVesalius as NIfTI or DICOM instead"
         )
     arr = _raw(tar, members, mat["filename"], p, dtype, shape)
-    volume = array_to_image(arr.astype(np.int16), spacing=(sx, sy, sz))
+    volume = array_to_image(arr.astype(np.int16), spacing=(sx, sy, sz), direction=INV3_DIRECTION)
     clean_metadata(volume, {"Modality": main.get("modality")}, source="invesalius")
 
     masks, thresholds = {}, {}
@@ -203,7 +213,7 @@ def _read_project(tar: tarfile.TarFile, p: Path) -> Inv3Project:
                 mesh = _read_polydata(out)
             except Exception:
                 raise InputError(f"{p}: {vtp} is not a readable VTK PolyData file") from None
-            mesh = _from_display_frame(mesh.triangulate().clean())
+            mesh = _triangles_only(mesh)  # in the volume's world frame already, facing outward
             name = str(sp.get("name", f"surface {key}"))
             surfaces[name] = mesh
             if "volume" in sp:

@@ -496,13 +496,15 @@ class Pipeline:
 
 def _report_arrays(volume: sitk.Image, labels: sitk.Image | None) -> dict:
     """Mid-plane slices, pixel aspects and an HU histogram: what the report draws from."""
-    from ..render import slice_planes
+    from ..render import orientation_labels, slice_planes
 
-    planes = slice_planes(volume)
+    planes = slice_planes(volume)  # in radiological orientation, as the direction matrix says
     arrays = {}
     for name, (img, aspect) in planes.items():
         arrays[f"ct_{name}"] = np.asarray(img, np.int16)
         arrays[f"aspect_{name}"] = np.float64(aspect)
+        letters = orientation_labels(volume.GetDirection(), name)
+        arrays[f"letters_{name}"] = np.array([letters[side] for side in ("left", "right", "top", "bottom")])
     if labels is not None:
         for name, (img, _) in slice_planes(labels).items():
             arrays[f"labels_{name}"] = np.asarray(img, np.uint16)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import SimpleITK as sitk
 
-from ctkit import read_volume
+from ctkit import read_volume, render
 from ctkit.errors import InputError
 from ctkit.io import read_inv3
 
@@ -23,6 +23,26 @@ def test_cranium_volume(cranium_project):
     a = sitk.GetArrayViewFromImage(v)
     assert a.min() == -1024 and a.max() == 2986
     assert v.GetMetaData("Modality") == "CT"
+
+
+def test_the_face_is_anterior_and_the_vertex_superior(cranium_project):
+    """InVesalius' j axis runs towards the face: the direction says so (-y is anterior in LPS)."""
+    v = cranium_project.volume
+    assert v.GetDirection() == (1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0) and v.GetOrigin() == (0.0, 0.0, 0.0)
+    a = sitk.GetArrayViewFromImage(v)
+    teeth = np.argwhere(a[:8] > 1800)  # enamel in the lowest slices: the upper teeth, (k, j, i)
+    bone = np.argwhere(a > 300)
+    world = lambda kji: np.array([v.TransformContinuousIndexToPhysicalPoint(q[::-1].astype(float).tolist())
+                                  for q in kji[:: max(1, len(kji) // 400)]])
+    assert world(teeth)[:, 1].mean() < world(bone)[:, 1].mean() - 40  # the teeth lie 4+ cm anterior of the bone
+    assert bone[:, 0].max() > 100 and teeth[:, 0].max() < 8  # the skull reaches the top slices: k is superior
+    mask = next(iter(cranium_project.masks.values()))
+    assert mask.GetDirection() == v.GetDirection() and mask.GetOrigin() == v.GetOrigin()
+    # drawn in radiological orientation: the teeth in the upper half of the axial picture, A at the top
+    pic = render.slice_planes(v, index=(128, 128, 2))["axial"][0]
+    assert np.nonzero((pic > 1800).any(axis=1))[0].mean() < 0.5 * pic.shape[0]
+    assert render.orientation_labels(v.GetDirection(), "axial") == {"left": "R", "right": "L", "top": "A",
+                                                                    "bottom": "P"}
 
 
 def test_stored_bone_mask_is_exactly_the_226_3071_threshold(cranium_project):

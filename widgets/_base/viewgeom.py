@@ -13,102 +13,15 @@ left, +y posterior, +z superior.
 
 from __future__ import annotations
 
-import numpy as np
+# the orientation from the direction matrix is the library's: ctkit.render draws its static pictures with it
+from ctkit.render import LETTERS, axis_letter, orientation_labels, plane_axes, screen_flips  # noqa: F401
 
 __all__ = ["LETTERS", "axis_letter", "crosshair_slices", "crosshair_from_pixel", "full_range_window",
            "pan_limits", "pane_rects", "plane_axes", "screen_flips", "orientation_labels", "drag_window",
            "view_transform", "zoom_limits"]
 
-#: Letter of the world direction +x, -x, +y, -y, +z, -z (LPS).
-LETTERS = {(0, 1): "L", (0, -1): "R", (1, 1): "P", (1, -1): "A", (2, 1): "S", (2, -1): "I"}
-
 #: Along which voxel axis (0 i, 1 j, 2 k) each plane's slices are stacked.
 NORMAL = {"axial": 2, "coronal": 1, "sagittal": 0}
-
-
-def axis_letter(vector) -> str:
-    """Letter of the world direction closest to ``vector`` (its largest component and its sign).
-
-    Examples
-    --------
-    >>> axis_letter((0, -1, 0)), axis_letter((0.2, 0.1, -0.9))
-    ('A', 'I')
-    """
-    v = np.asarray(vector, float)
-    a = int(np.argmax(np.abs(v)))
-    return LETTERS[(a, 1 if v[a] >= 0 else -1)]
-
-
-def plane_axes(direction, plane: str) -> tuple[np.ndarray, np.ndarray]:
-    """World directions of a plane picture's columns (to the right) and rows (downwards), unit vectors.
-
-    ``direction`` is the image's 3x3 direction matrix (9 numbers, row major,
-    as SimpleITK gives it): its columns are the world directions of the i,
-    j and k voxel axes.
-
-    Examples
-    --------
-    >>> [v.tolist() for v in plane_axes((1, 0, 0, 0, 1, 0, 0, 0, 1), "coronal")]
-    [[1.0, 0.0, 0.0], [-0.0, -0.0, -1.0]]
-    """
-    d = np.asarray(direction, float).reshape(3, 3)
-    i, j, k = d[:, 0], d[:, 1], d[:, 2]
-    if plane == "axial":
-        return i, j
-    if plane == "coronal":
-        return i, -k
-    return j, -k
-
-
-def screen_flips(direction, plane: str) -> tuple[bool, bool]:
-    """(flip columns, flip rows) that put a plane's picture in radiological orientation.
-
-    Columns run to the patient's left (for the sagittal plane: posterior);
-    rows run down to posterior (axial) or inferior (coronal, sagittal). The
-    axis of the picture whose direction is mostly along the wanted world
-    axis is flipped when it points the other way; an image whose voxel axes
-    are permuted against the world axes keeps its picture and gets the
-    letters of what it shows (:func:`orientation_labels`).
-
-    Examples
-    --------
-    >>> screen_flips((1, 0, 0, 0, 1, 0, 0, 0, 1), "axial")
-    (False, False)
-    >>> screen_flips((-1, 0, 0, 0, -1, 0, 0, 0, 1), "axial")
-    (True, True)
-    >>> screen_flips((1, 0, 0, 0, 1, 0, 0, 0, -1), "coronal")
-    (False, True)
-    """
-    cols, rows = plane_axes(direction, plane)
-    want_col, want_row = {"axial": (0, 1), "coronal": (0, 2), "sagittal": (1, 2)}[plane]
-    want_sign_row = 1 if plane == "axial" else -1  # down the screen: posterior (+y) or inferior (-z)
-
-    def flip(v, axis, sign):
-        a = int(np.argmax(np.abs(v)))
-        return bool(a == axis and np.sign(v[a]) != sign)
-
-    return flip(cols, want_col, 1), flip(rows, want_row, want_sign_row)
-
-
-def orientation_labels(direction, plane: str, flips=None) -> dict[str, str]:
-    """Letters at the ``left``, ``right``, ``top`` and ``bottom`` edges of a plane's picture on the screen.
-
-    ``flips`` is (flip columns, flip rows) as the screen shows the picture
-    (default: :func:`screen_flips`).
-
-    Examples
-    --------
-    >>> orientation_labels((1, 0, 0, 0, 1, 0, 0, 0, 1), "axial")
-    {'left': 'R', 'right': 'L', 'top': 'A', 'bottom': 'P'}
-    >>> orientation_labels((1, 0, 0, 0, 1, 0, 0, 0, 1), "sagittal")
-    {'left': 'A', 'right': 'P', 'top': 'S', 'bottom': 'I'}
-    """
-    cols, rows = plane_axes(direction, plane)
-    fc, fr = screen_flips(direction, plane) if flips is None else flips
-    right = -cols if fc else cols
-    down = -rows if fr else rows
-    return {"left": axis_letter(-right), "right": axis_letter(right), "top": axis_letter(-down),
-            "bottom": axis_letter(down)}
 
 
 def zoom_limits(lim, centre: float, factor: float, *, full=None, min_span: float | None = None):
