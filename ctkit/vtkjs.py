@@ -21,6 +21,25 @@ after the export: the picture and every computation keep full resolution.
 :class:`DisplayCopies` keeps the copies between exports (a mesh that did not
 change is not decimated again) and says how many triangles the view shows.
 
+What a frame costs there (headless Chromium, SwiftShader, 480 x 360; see
+``benchmarks/bench_rotate.py``): the viewer's JavaScript is negligible (a
+``render()`` call takes 0.2-0.7 ms; nothing is uploaded again per frame); the
+time goes to rasterizing, where 4x multisampling (WebGL's default
+antialiasing) costs 2-6 times the frame, then the triangles, then the pixels.
+So the document
+
+* asks for a WebGL context without multisampling;
+* carries, for scenes of more than ``interactive_triangles``
+  (:data:`INTERACTIVE_TRIANGLES`) triangles, a second, coarser copy of the big
+  meshes (hidden), which the page shows instead of the full copy while the
+  mouse turns or zooms the view and puts back when it is released;
+* draws that coarse copy first when it loads, then the full one.
+
+The page marks its state on ``document.body.dataset``: ``ctkitDrawnMs`` (the
+first frame with the meshes, ms from the document's start), ``ctkitFullMs``
+(the full copy drawn), ``ctkitDetail`` (``first``: the coarse copy drawn first,
+``interactive``: while the view turns, ``full``).
+
 trame-vtk is optional (``pip install 'ctkit-fe[widgets]'``); it is imported
 on first use. trame parses ``sys.argv`` when some of its modules are imported
 or a server starts, and exits on options it cannot read (pytest's, for one):
@@ -40,10 +59,17 @@ import zipfile
 
 from .errors import MissingDependencyError
 
-__all__ = ["DISPLAY_TRIANGLES", "DisplayCopies", "bare_argv", "display_copy", "require_vtkjs", "vtkjs_document"]
+__all__ = ["DISPLAY_TRIANGLES", "INTERACTIVE_TRIANGLES", "DisplayCopies", "bare_argv", "display_copy",
+           "require_vtkjs", "vtkjs_document"]
 
-#: Triangles an offline vtk.js document shows at most (software WebGL draws ~100k in a few tens of ms).
+#: Triangles an offline vtk.js document shows at most, at rest.
 DISPLAY_TRIANGLES = 100_000
+
+#: Triangles it draws at most while the mouse turns the view (software WebGL: ~10 ms per 1,000 under load).
+INTERACTIVE_TRIANGLES = 10_000
+
+#: Pixels the view draws while the mouse turns it, as a fraction of its width and height (CSS scales it up).
+INTERACTIVE_SCALE = 0.5
 
 #: What to install for the offline vtk.js view.
 NEEDS_TRAME_VTK = "the offline vtk.js view needs trame-vtk: pip install 'ctkit-fe[widgets]'"
@@ -53,43 +79,90 @@ NEEDS_TRAME_VTK = "the offline vtk.js view needs trame-vtk: pip install 'ctkit-f
 _CSP = ("default-src 'none'; script-src 'unsafe-inline' 'unsafe-eval' blob:; style-src 'unsafe-inline'; "
         "img-src data: blob:; font-src data:; connect-src data: blob:; worker-src blob:")
 
-# Keeps the camera the user turned to across exports of one scene, in the parent window (the
-# srcdoc frame has its origin); applied when the kernel's camera is still the one it was turned
-# from. The vtk.js viewer exposes its render window as window.global.renderWindow.
-_CAMERA_JS = """<script>
+# The page's own script. trame-vtk's viewer is patched (see _VIEWER_PATCHES) to call
+# global.ctkitSynchronized(renderWindow, context) right after the scene's objects exist (their arrays
+# arrive later), where LOD's [full, coarse] actor ids are looked up. The coarse copies draw first, the
+# full ones once that frame is drawn; while the interactor animates (a drag, a wheel turn) the coarse
+# ones are shown. The camera the user turned to is kept across exports of one scene (KEY), in the
+# parent window (the srcdoc frame has its origin), and applied when the kernel's camera is still the
+# one it was turned from (SIG).
+_VIEW_JS = """<script>
 (() => {
-  const KEY = %(key)s, SIG = %(sig)s, kernel = JSON.parse(SIG);
+  const KEY = %(key)s, SIG = %(sig)s, LOD = %(lod)s, SCALE = %(scale)s, kernel = JSON.parse(SIG), body = document.body.dataset;
   let store = {};
-  try { store = window.parent.ctkitSceneCameras = window.parent.ctkitSceneCameras || {}; } catch (e) {}
+  try { if (KEY) store = window.parent.ctkitSceneCameras = window.parent.ctkitSceneCameras || {}; } catch (e) {}
   const near = (a, b) => a.every((v, i) => Math.abs(v - b[i]) <= 1e-6 * (1 + Math.abs(b[i])));
-  let tries = 0;
-  function hook() {
-    const rw = window.global && window.global.renderWindow;
-    const ren = rw && rw.getRenderers().find(
+  const now = () => Math.round(performance.now());  // ms from the document's start
+  let done = false;
+  function camera(rw) {
+    const ren = rw.getRenderers().find(
       (r) => r.getViewProps().length && near(r.getActiveCamera().getPosition(), kernel[0]));
-    if (!ren) {
-      if (++tries < 400) setTimeout(hook, 25);
-      return;
-    }
-    const cam = ren.getActiveCamera();
-    const saved = store[KEY];
+    if (!ren) return false;
+    const cam = ren.getActiveCamera(), saved = KEY && store[KEY];
     if (saved && saved.sig === SIG) {
       cam.setPosition(...saved.position);
       cam.setFocalPoint(...saved.focalPoint);
       cam.setViewUp(...saved.viewUp);
       ren.resetCameraClippingRange();
-      rw.render();
     }
-    cam.onModified(() => {
+    if (KEY) cam.onModified(() => {
       store[KEY] = {sig: SIG, position: cam.getPosition(), focalPoint: cam.getFocalPoint(), viewUp: cam.getViewUp()};
     });
-    document.body.dataset.ctkitCamera = saved && saved.sig === SIG ? "kept" : "kernel";
-    document.body.dataset.ctkitReadyMs = Math.round(performance.now());  // from the document's start
+    body.ctkitCamera = saved && saved.sig === SIG ? "kept" : "kernel";
+    body.ctkitReadyMs = now();
+    return true;
   }
-  hook();
+  const hasPoints = (a) => { const d = a.getMapper && a.getMapper() && a.getMapper().getInputData();
+                             return !!d && d.getNumberOfPoints() > 0; };
+  window.global.ctkitSynchronized = (rw, ctx) => {
+    done = camera(rw);
+    const pairs = LOD.map(([f, c]) => [ctx.getInstance(f), ctx.getInstance(c)]).filter(([f, c]) => f && c);
+    const shown = () => rw.getRenderers().some((r) => r.getActors().some((a) => a.getVisibility() && hasPoints(a)));
+    const view = rw.getViews()[0];
+    let still = null;  // the canvas size at rest, while the view turns at SCALE of it
+    const detail = (coarse) => {
+      for (const [f, c] of pairs) { f.setVisibility(!coarse); c.setVisibility(coarse); }
+      if (coarse && SCALE < 1 && !still) {
+        still = view.getSize().slice();
+        view.setSize(Math.max(1, Math.round(still[0] * SCALE)), Math.max(1, Math.round(still[1] * SCALE)));
+      } else if (!coarse && still) {
+        view.setSize(...still);
+        still = null;
+      }
+      body.ctkitDetail = coarse ? "interactive" : "full";
+    };
+    detail(false);
+    for (const [f, c] of pairs) { f.setVisibility(false); c.setVisibility(true); }  // the coarse copies first
+    if (pairs.length) body.ctkitDetail = "first";
+    const it = rw.getInteractor();
+    it.onRenderEvent(() => {
+      if (!body.ctkitDrawnMs && shown()) {
+        body.ctkitDrawnMs = now();
+        if (pairs.length) setTimeout(() => { if (!it.isAnimating()) { detail(false); rw.render(); } }, 0);
+      }
+      if (body.ctkitDetail === "full" && !body.ctkitFullMs && shown()) body.ctkitFullMs = now();
+    });
+    it.onStartAnimation(() => detail(true));
+    it.onEndAnimation(() => detail(false));  // the interactor draws once more after this
+  };
+  let tries = 0;
+  (function poll() {  // without the viewer's call (another trame-vtk): the camera only
+    const rw = window.global && window.global.renderWindow;
+    if (done || body.ctkitReadyMs) return;
+    if (!(rw && camera(rw)) && ++tries < 400) setTimeout(poll, 25);
+  })();
 })();
 </script>
 """
+
+# (what, text in trame-vtk's offline viewer, replacement): the context without multisampling, the
+# synchronizer context and the moment the scene's objects exist handed to _VIEW_JS.
+_VIEWER_PATCHES = (
+    ("antialias", 'powerPreference:"high-performance"})=>{const l=typeof WebGL2',
+     'powerPreference:"high-performance",antialias:!1})=>{const l=typeof WebGL2'),
+    ("hook", "a.synchronize(s.scene),a.render()",
+     "a.synchronize(s.scene),global.ctkitSynchronized&&global.ctkitSynchronized(n,r),a.render()"),
+)
 
 
 @contextlib.contextmanager
@@ -254,12 +327,19 @@ class DisplayCopies:
     max_triangles : int or None
         Triangles the whole scene shows at most; None: every mesh whole
         (volume meshes still as their surface).
+    interactive_triangles : int or None
+        Triangles the scene draws at most while the mouse turns it: when the
+        shown meshes have more, the big ones get a second, coarser copy for
+        that (:data:`INTERACTIVE_TRIANGLES`); None: none.
 
     Attributes
     ----------
     shown, full : int
         Triangles of the visible meshes in the last export: as shown, and at
         full resolution (their surfaces).
+    interactive : int
+        Triangles drawn while the mouse turns the view (``shown`` when no
+        coarse copy was needed).
     seconds : float
         Time the last export spent making copies (0 when all were kept).
 
@@ -268,80 +348,120 @@ class DisplayCopies:
     >>> import pyvista as pv
     >>> pl = pv.Plotter(off_screen=True, window_size=(80, 60))
     >>> _ = pl.add_mesh(pv.Sphere(theta_resolution=300, phi_resolution=300))
-    >>> copies = DisplayCopies(max_triangles=20_000)
+    >>> copies = DisplayCopies(max_triangles=20_000, interactive_triangles=5_000)
     >>> with copies.applied(pl.render_window):
     ...     pass  # export here
-    >>> copies.decimated, copies.shown <= 20_000 < copies.full
-    (True, True)
+    >>> copies.decimated, copies.shown <= 20_000 < copies.full, copies.interactive <= 5_000
+    (True, True, True)
     >>> pl.close()
     """
 
-    def __init__(self, max_triangles: int | None = DISPLAY_TRIANGLES):
+    def __init__(self, max_triangles: int | None = DISPLAY_TRIANGLES, *,
+                 interactive_triangles: int | None = INTERACTIVE_TRIANGLES):
         self.max_triangles = None if max_triangles is None else int(max_triangles)
-        self._cache: dict = {}  # id(mesh) -> (mtime, surface, {budget: copy})
-        self.shown = self.full = 0
+        self.interactive_triangles = None if interactive_triangles is None else int(interactive_triangles)
+        self._cache: dict = {}  # id(mesh) -> (mtime, surface, {budget: copy}, mesh)
+        self.shown = self.full = self.interactive = 0
         self.seconds = 0.0
+        self.pairs: list = []  # (actor, coarse actor) during applied()
 
     @property
     def decimated(self) -> bool:
         """Whether the last export showed fewer triangles than the full meshes have."""
         return self.shown < self.full
 
-    def _visible_mappers(self, render_window):
+    def _visible_actors(self, render_window):
         renderers = render_window.GetRenderers()
         for i in range(renderers.GetNumberOfItems()):
-            props = renderers.GetItemAsObject(i).GetViewProps()
+            renderer = renderers.GetItemAsObject(i)
+            props = renderer.GetViewProps()
             for j in range(props.GetNumberOfItems()):
                 actor = props.GetItemAsObject(j)
                 mapper = actor.GetMapper() if hasattr(actor, "GetMapper") else None
                 if actor.GetVisibility() and mapper is not None and mapper.GetInputDataObject(0, 0) is not None:
-                    yield mapper
+                    yield renderer, actor, mapper
+
+    @staticmethod
+    def _copy(entry, n: int):
+        _, surf, copies, _ = entry
+        if n >= surf.n_cells:
+            return surf
+        copy = copies.get(n)
+        if copy is None:
+            if len(copies) > 4:
+                copies.clear()
+            copy = copies[n] = display_copy(surf, max_triangles=n)
+        return copy
 
     @contextlib.contextmanager
-    def applied(self, render_window):
-        """Within the block the visible actors show their display copies; their own meshes come back after."""
+    def applied(self, render_window, *, coarse: bool = True):
+        """Within the block the visible actors show their display copies; their own meshes come back after.
+
+        With ``coarse`` (and ``interactive_triangles``), the renderers also hold
+        a coarse actor for each big mesh (:attr:`pairs`: (actor, coarse actor)),
+        removed after the block.
+        """
         import time
 
+        from vtkmodules.vtkRenderingCore import vtkActor
+
         t0 = time.perf_counter()
-        mappers = list(self._visible_mappers(render_window))
-        surfaces, keep = {}, {}
-        for m in mappers:
+        found = list(self._visible_actors(render_window))
+        entries, keep = {}, {}
+        for _, _, m in found:
             mesh = m.GetInputDataObject(0, 0)
             entry = self._cache.get(id(mesh))
             if entry is None or entry[0] != mesh.GetMTime() or entry[3] is not mesh:
                 entry = (mesh.GetMTime(), _surface(mesh), {}, mesh)
             self._cache[id(mesh)] = entry
             keep[id(mesh)] = entry
-            surfaces[m] = entry
+            entries[m] = entry
         self._cache = keep  # meshes no longer shown are forgotten
-        counts = {m: e[1].n_cells for m, e in surfaces.items()}
-        budgets = counts if self.max_triangles is None or sum(counts.values()) <= self.max_triangles             else _budgets(counts, self.max_triangles)
-        originals = []
-        shown = 0
-        for m, (_, surf, copies, mesh) in surfaces.items():
-            n = budgets[m]
-            if n >= surf.n_cells:
-                copy = surf
-            else:
-                copy = copies.get(n)
-                if copy is None:
-                    copies.clear()
-                    copy = copies[n] = display_copy(surf, max_triangles=n)
-            shown += copy.n_cells
+        counts = {m: e[1].n_cells for m, e in entries.items()}
+        budgets = counts if self.max_triangles is None or sum(counts.values()) <= self.max_triangles \
+            else _budgets(counts, self.max_triangles)
+        shown_copies = {m: self._copy(e, budgets[m]) for m, e in entries.items()}
+        shown = {m: c.n_cells for m, c in shown_copies.items()}
+        limit = self.interactive_triangles
+        small = {m: n for m, n in shown.items()}
+        if coarse and limit is not None and sum(shown.values()) > limit:
+            small = _budgets(shown, limit)
+        originals, added, self.pairs = [], [], []
+        for renderer, actor, m in found:
+            mesh = entries[m][3]
+            copy = shown_copies[m]
             if copy is not mesh:
                 originals.append((m, mesh))
                 m.SetInputData(copy)
-        self.shown, self.full = shown, sum(counts.values())
+            if small[m] < shown[m]:
+                lo = self._copy((None, copy, entries[m][2].setdefault(("coarse", shown[m]), {}), None), small[m])
+                cm = m.NewInstance()
+                cm.ShallowCopy(m)
+                cm.SetInputData(lo)
+                ca = vtkActor()
+                ca.ShallowCopy(actor)
+                ca.SetMapper(cm)
+                renderer.AddActor(ca)
+                added.append((renderer, ca))
+                self.pairs.append((actor, ca))
+                small[m] = lo.n_cells
+        self.shown, self.full = sum(shown.values()), sum(counts.values())
+        self.interactive = sum(small.values())
         self.seconds = time.perf_counter() - t0
         try:
             yield self
         finally:
+            for renderer, ca in added:
+                renderer.RemoveActor(ca)
+            self.pairs = []
             for m, mesh in originals:
                 m.SetInputData(mesh)
 
 
 def vtkjs_document(render_window, *, key: str = "", title: str = "3-D view",
-                   max_triangles: int | None = DISPLAY_TRIANGLES, copies: DisplayCopies | None = None) -> str:
+                   max_triangles: int | None = DISPLAY_TRIANGLES,
+                   interactive_triangles: int | None = INTERACTIVE_TRIANGLES,
+                   copies: DisplayCopies | None = None) -> str:
     """A VTK render window's scene as one self-contained, offline vtk.js HTML document.
 
     Parameters
@@ -359,9 +479,12 @@ def vtkjs_document(render_window, *, key: str = "", title: str = "3-D view",
     max_triangles : int or None
         Triangles the document shows at most (decimated display copies of the
         big meshes; see :class:`DisplayCopies`); None: every mesh whole.
+    interactive_triangles : int or None
+        Triangles it draws at most while the mouse turns the view (a coarser
+        copy meanwhile, and drawn first); None: the shown copy throughout.
     copies : DisplayCopies, optional
-        Display copies kept between exports (its ``max_triangles`` applies);
-        afterwards it tells the triangles shown.
+        Display copies kept between exports (its budgets apply); afterwards it
+        tells the triangles shown.
 
     Returns
     -------
@@ -386,12 +509,42 @@ def vtkjs_document(render_window, *, key: str = "", title: str = "3-D view",
     """
     serializers, write_html = _vtkjs()
     if copies is None:
-        copies = DisplayCopies(max_triangles)
-    with copies.applied(render_window):
-        return _document(render_window, serializers, write_html, key=key, title=title)
+        copies = DisplayCopies(max_triangles, interactive_triangles=interactive_triangles)
+    viewer = _viewer(write_html)
+    with copies.applied(render_window, coarse=viewer["hook"]):
+        return _document(render_window, serializers, viewer, copies.pairs, key=key, title=title)
 
 
-def _document(render_window, serializers, write_html, *, key: str, title: str) -> str:
+def _viewer(write_html) -> dict:
+    """trame-vtk's offline viewer around a placeholder, patched (see _VIEWER_PATCHES); which patches took."""
+    out = io.StringIO()
+    write_html(b"\x00ctkit\x00", out)
+    doc = out.getvalue()
+    placeholder = _b64(b"\x00ctkit\x00")
+    took = {}
+    for what, old, new in _VIEWER_PATCHES:
+        took[what] = old in doc
+        doc = doc.replace(old, new, 1)
+    doc = doc.replace("[16,32,96,160,196].forEach(", "[].forEach(", 1)  # the viewer's favicons from the web
+    head, _, tail = doc.partition(placeholder)
+    return {"head": head, "tail": tail, **took}
+
+
+def _b64(data: bytes) -> str:
+    import base64
+
+    return base64.b64encode(data).decode()
+
+
+def _hide(node: dict, ids: set) -> None:
+    """Mark the actors ``ids`` of a serialized scene tree invisible, in place."""
+    for d in node.get("dependencies") or []:
+        if d.get("id") in ids:
+            d.setdefault("properties", {})["visibility"] = 0
+        _hide(d, ids)
+
+
+def _document(render_window, serializers, viewer: dict, pairs, *, key: str, title: str) -> str:
     serializers.initialize_serializers()
     ctx = serializers.SynchronizationContext()
     ctx.set_ignore_last_dependencies(True)  # a whole scene, not a difference to the last one
@@ -401,6 +554,8 @@ def _document(render_window, serializers, write_html, *, key: str, title: str) -
     if scene is None:
         raise RuntimeError(f"trame-vtk cannot serialize a {render_window.GetClassName()}")
     _drop_hidden(scene)
+    lod = [[serializers.reference_id(a), serializers.reference_id(c)] for a, c in pairs]
+    _hide(scene, {c for _, c in lod})  # the coarse copies: shown by the page while the view turns
     scene["extra"] = {"vtkRefId": window_id, "centerOfRotation": camera.GetFocalPoint(),
                       "camera": serializers.reference_id(camera)}
     hashes = {}
@@ -411,13 +566,9 @@ def _document(render_window, serializers, write_html, *, key: str, title: str) -
     with zipfile.ZipFile(buf, "w") as zf:  # a fixed date: the same scene gives the same document
         info = zipfile.ZipInfo("index.json", date_time=(2000, 1, 1, 0, 0, 0))
         zf.writestr(info, index, compress_type=zipfile.ZIP_DEFLATED, compresslevel=1)
-    out = io.StringIO()
-    write_html(buf.getvalue(), out)
-    doc = out.getvalue()
+    doc = viewer["head"] + _b64(buf.getvalue()) + viewer["tail"]
     doc = re.sub(r"<title>.*?</title>", lambda _: f"<title>{html.escape(title)}</title>", doc, count=1)
     doc = doc.replace("<head>", f'<head><meta http-equiv="Content-Security-Policy" content="{_CSP}">', 1)
-    doc = doc.replace("[16,32,96,160,196].forEach(", "[].forEach(", 1)  # the viewer's favicons from the web
-    if key:
-        js = _CAMERA_JS % {"key": json.dumps(key), "sig": json.dumps(_camera_signature(camera))}
-        doc = doc.replace("</body>", js + "</body>", 1)
-    return doc
+    js = _VIEW_JS % {"key": json.dumps(key), "sig": json.dumps(_camera_signature(camera)),
+                     "lod": json.dumps(lod if viewer["hook"] else []), "scale": json.dumps(INTERACTIVE_SCALE)}
+    return doc.replace("</body>", js + "</body>", 1)

@@ -49,13 +49,25 @@ CELLS = [
 
 BIG = (".ctkit-big .ctkit-scene-rotate iframe")
 BIG_REPORT = ("import json; c = big.display_copies; print(json.dumps({'shown': c.shown, 'full': c.full, "
-              "'copy_s': c.seconds, 'export_s': big.last_export_s, 'html_bytes': len(big.rotate_view.value), "
+              "'copy_s': c.seconds, 'interactive': c.interactive, 'export_s': big.last_export_s, 'html_bytes': len(big.rotate_view.value), "
               "'info': big.rotate_info.value, 'kernel_cells': big.actor('ball').mapper.GetInput().GetNumberOfCells()}))")
 
-# In the vtk.js document: the time of every animation frame vtk.js draws while the mouse drags.
+# In the vtk.js document: the time of every animation frame vtk.js draws while the mouse drags, and what it drew.
 FRAME_HOOK = """() => { const it = window.global.renderWindow.getInteractor();
-  window.ctkitFrames = []; if (!window.ctkitHooked) { it.onAnimation(() => window.ctkitFrames.push(performance.now()));
-  window.ctkitHooked = true; } return true; }"""
+  window.ctkitFrames = []; window.ctkitDetails = [];
+  if (!window.ctkitHooked) { it.onAnimation(() => { window.ctkitFrames.push(performance.now());
+    window.ctkitDetails.push(document.body.dataset.ctkitDetail); }); window.ctkitHooked = true; }
+  return true; }"""
+
+# In the vtk.js document: triangles of the visible actors and the canvas' pixels (the full copy at rest).
+NOW = "() => performance.timeOrigin + performance.now()"  # ms, the same clock in the page and its frames
+
+SHOWN = """() => { const rw = window.global.renderWindow; let n = 0;
+  rw.getRenderers().forEach((r) => r.getActors().forEach((a) => { const d = a.getMapper() && a.getMapper().getInputData();
+    if (a.getVisibility() && d) n += d.getPolys().getNumberOfCells(); }));
+  const t0 = performance.timeOrigin, d = document.body.dataset;
+  return {triangles: n, size: rw.getViews()[0].getSize(), detail: d.ctkitDetail,
+          drawn_ms: +d.ctkitDrawnMs, full_ms: +d.ctkitFullMs, drawn_at: t0 + +d.ctkitDrawnMs, full_at: t0 + +d.ctkitFullMs}; }"""
 
 
 def _turn(page, selector: str, start, steps: int = 12) -> dict:
@@ -71,18 +83,23 @@ def _turn(page, selector: str, start, steps: int = 12) -> dict:
 
 
 def _drag_frames(page, selector: str, steps: int = 12) -> dict:
-    """Drag across the vtk.js view; the frames drawn meanwhile and the median time between them (ms)."""
+    """Drag across the vtk.js view; the frames drawn meanwhile, the median time between them (ms), what they drew."""
     page.locator(selector).scroll_into_view_if_needed()
     frame = page.locator(selector).element_handle().content_frame()
+    frame.wait_for_function("() => document.body.dataset.ctkitFullMs", timeout=30_000)
+    rest = frame.evaluate(SHOWN)
     frame.evaluate(FRAME_HOOK)
     t0 = time.perf_counter()
     drag(page, selector, 140, 40, steps=steps)
     drag_s = time.perf_counter() - t0
+    frame.wait_for_function("() => document.body.dataset.ctkitDetail === 'full'", timeout=10_000)
     time.sleep(0.3)
     stamps = frame.evaluate("() => window.ctkitFrames")
     gaps = sorted(b - a for a, b in zip(stamps, stamps[1:]))
     return {"frames": len(stamps), "frame_ms": gaps[len(gaps) // 2] if gaps else float("nan"), "drag_s": drag_s,
-            "ready_ms": float(frame.evaluate("() => document.body.dataset.ctkitReadyMs"))}
+            "ready_ms": float(frame.evaluate("() => document.body.dataset.ctkitReadyMs")),
+            "details": sorted(set(frame.evaluate("() => window.ctkitDetails"))), "rest": rest,
+            "after": frame.evaluate(SHOWN)}
 
 REPORT = ("import json; s = w._scene; print(json.dumps({'mode': s.mode, 'exports': s.exports, "
           "'export_s': s.last_export_s, 'threads': export_threads, 'jobs': s._export_runner.stats, "
@@ -116,6 +133,7 @@ def test_rotate_the_3d_view_with_the_mouse_offline(lab):  # noqa: F811 - the fix
         # the toggle's callback on the subshell thread: the export is handed to the main thread
         assert page.evaluate(KERNEL_EXEC, SUBSHELL_ROUTING).strip() == "ok"
         t0 = time.perf_counter()
+        clicked = page.evaluate(NOW)
         page.locator(".ctkit-surface .ctkit-scene-mode button", has_text="rotate").click()
         start = _wait_drawn(page)
         shown_s = time.perf_counter() - t0
@@ -160,6 +178,7 @@ def test_rotate_the_3d_view_with_the_mouse_offline(lab):  # noqa: F811 - the fix
 
         # a scene over the budget: the rotatable view shows a decimated copy and says so; the kernel keeps it whole
         t2 = time.perf_counter()
+        big_clicked = page.evaluate(NOW)
         page.locator(".ctkit-big .ctkit-scene-mode button", has_text="rotate").click()
         wait_drawn(page, BIG, "decimated view", 60.0)
         big_shown_s = time.perf_counter() - t2
@@ -171,12 +190,21 @@ def test_rotate_the_3d_view_with_the_mouse_offline(lab):  # noqa: F811 - the fix
         before = wait_drawn(page, BIG, "decimated view", 30.0)
         heavy = _turn(page, BIG, before, steps=4)
         assert heavy["frames"] >= 2 and small["frames"] >= 2, (small, heavy)
-        for label, what, shown_s, f, n, mb in (
-                ("small scene", f"{report['shown']:,} triangles", shown_s, small, report["shown"], report["html_bytes"] / 1e6),
-                ("big scene", f"{big['full']:,} triangles shown as {big['shown']:,}", big_shown_s, heavy,
-                 big["shown"], big["html_bytes"] / 1e6)):
-            print(f"{label} ({what}): toggle -> drawn {shown_s:.2f} s (document start -> scene ready in the iframe "
-                  f"{f['ready_ms'] / 1000:.2f} s, {mb:.2f} MB); drag: {f['frames']} frames, median "
-                  f"{f['frame_ms']:.0f} ms per frame ({f['drag_s']:.1f} s for the mouse moves; {f['drags']} drag(s) to turn it)")
+        # while the mouse turned it the view drew the coarse copy at reduced pixels; after, the full copy again
+        for f, shown_full in ((small, report["shown"]), (heavy, big["shown"])):
+            assert f["details"] == ["interactive"], f
+            assert f["rest"]["triangles"] == f["after"]["triangles"] == shown_full, f
+            assert f["after"]["detail"] == "full" and f["after"]["size"] == f["rest"]["size"] == [480, 360], f
+        assert big["interactive"] <= 10_000 < big["shown"], big
+        for label, what, t_click, shown_s, f, mb in (
+                ("small scene", f"{report['shown']:,} triangles", clicked, shown_s, small, report["html_bytes"] / 1e6),
+                ("big scene", f"{big['full']:,} triangles shown as {big['shown']:,}, {big['interactive']:,} while turning",
+                 big_clicked, big_shown_s, heavy, big["html_bytes"] / 1e6)):
+            r = f["rest"]
+            print(f"{label} ({what}): toggle -> first frame {(r['drawn_at'] - t_click) / 1000:.2f} s, full copy "
+                  f"{(r['full_at'] - t_click) / 1000:.2f} s (in the iframe from its start {r['drawn_ms'] / 1000:.2f} / "
+                  f"{r['full_ms'] / 1000:.2f} s; seen drawn in a screenshot {shown_s:.2f} s; {mb:.2f} MB); drag: "
+                  f"{f['frames']} frames, median {f['frame_ms']:.0f} ms per frame ({f['drag_s']:.1f} s for the mouse "
+                  f"moves; {f['drags']} drag(s) to turn it)")
         print(f"big scene: decimation {big['copy_s']:.2f} s, kernel export {big['export_s']:.2f} s")
         assert outside == [], f"requests left the machine: {outside[:5]}"

@@ -175,7 +175,7 @@ def test_document_is_deterministic_and_keyed():
         pl.render()
         a = vtkjs_document(pl.render_window)
         assert a == vtkjs_document(pl.render_window)
-        assert "ctkitSceneCameras" not in a  # no key: no camera memory
+        assert 'const KEY = "",' in a  # no key: no camera memory
         keyed = vtkjs_document(pl.render_window, key="k1", title="a <ball>")
         assert '"k1"' in keyed and "<title>a &lt;ball&gt;</title>" in keyed
     finally:
@@ -329,3 +329,32 @@ def test_display_copy_keeps_within_budget_and_checks_it():
     assert display_copy(big, max_triangles=10**6) is big
     with pytest.raises(ParameterError, match="max_triangles"):
         display_copy(big, max_triangles=10)
+
+
+def test_big_scene_carries_a_hidden_coarse_copy_to_turn():
+    from ctkit.vtkjs import DisplayCopies
+
+    big = pyvista.Sphere(radius=10.0, theta_resolution=120, phi_resolution=120)  # 28k triangles
+    marker = ball(res=8)
+    pl = pyvista.Plotter(off_screen=True, window_size=(80, 60))
+    try:
+        a_big = pl.add_mesh(big)
+        pl.add_mesh(marker, color="red")
+        pl.render()
+        copies = DisplayCopies(max_triangles=20_000, interactive_triangles=4_000)
+        doc = vtkjs_document(pl.render_window, copies=copies)
+        assert copies.shown <= 20_000 < copies.full and copies.interactive <= 4_000
+        scene_tree = index(doc)["scene"]
+        actors = [a for a in nodes(scene_tree, "vtkOpenGLActor")]
+        hidden = [a["id"] for a in actors if a["properties"].get("visibility") == 0]
+        assert len(actors) == 3 and len(hidden) == 1  # the big mesh twice (one hidden), the marker
+        lod = json.loads(re.search(r"LOD = (\[.*?\]), SCALE", doc).group(1))
+        assert len(lod) == 1 and lod[0][1] == hidden[0] and lod[0][0] in {a["id"] for a in actors}
+        cells = sorted(p["properties"]["polys"]["size"] // 4 for p in nodes(scene_tree, "vtkPolyData"))
+        assert cells[0] == marker.n_cells and cells[1] <= 4_000 - marker.n_cells < cells[2] <= 20_000
+        assert pl.renderer.GetActors().GetNumberOfItems() == 2  # the coarse actor was only lent to the export
+        assert a_big.mapper.GetInput() is big or a_big.mapper.GetInput().n_cells == big.n_cells
+        whole = vtkjs_document(pl.render_window, max_triangles=None, interactive_triangles=None)
+        assert "LOD = []" in whole
+    finally:
+        pl.close()

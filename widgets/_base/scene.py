@@ -76,17 +76,19 @@ fTetWild mesh, 25k tets, 8.5k faces    0.04 s       1.3 MB  0.6 s
 the same clipped, 13k tets             0.03 s       1.2 MB  0.5 s
 =====================================  ===========  ======  =====
 
-(about 1 MB of every document is the vtk.js viewer itself). In JupyterLab with
-headless Chromium's software WebGL (SwiftShader, 480 x 360 view, 2 cores shared
-by other jobs, load average 7-10; ``tests/widgets/test_browser_rotate.py``
-prints these): a 6.4k-triangle surface draws 1.7 s after the toggle (0.8 s of
-it in the frame, from the document's start to the scene ready) and turns at
-about 170 ms per frame; a 179k-triangle sphere shown as an 81k-triangle copy
-draws 7.3 s after the toggle (0.9 s decimating, 1.1 s export, 4.2 s in the
-frame) and turns at about 1 s per frame. The frame time grows with the
-triangles shown (about 10 ms per 1,000 here), over a floor of about 170 ms a
-frame that no decimation removes: the per-frame cost of software rasterizing
-and compositing the view on a loaded machine. The export
+(about 1 MB of every document is the vtk.js viewer itself). The document
+draws without multisampling, and while the mouse turns the view it draws a
+coarse copy (at most 10k triangles, exported with the scene) at half the
+pixels, the full copy again on release; it draws that coarse copy first
+(see :mod:`ctkit.vtkjs` for what a frame costs). In JupyterLab with headless
+Chromium's software WebGL (SwiftShader, 480 x 360 view, 2 cores shared by
+other jobs, load average 8-11; ``tests/widgets/test_browser_rotate.py``
+prints these): a 6.4k-triangle surface draws 1.9 s after the toggle (1.1 s
+of it in the frame) and turns at about 80 ms per frame (170 ms with
+multisampling and whole frames); a 179k-triangle sphere shown as an
+81k-triangle copy (9.8k while turning) draws its coarse copy 5.0 s after the
+toggle (1.3 s decimating, 0.3 s export, 2.6 s in the frame), the full one
+0.9 s later, and turns at about 110 ms per frame (1 s before). The export
 reads VTK objects, so it runs on the main thread like a render, through a
 :class:`MainThreadRunner` of its own. Exporting on every change would add
 ~0.1 s of main-thread time to each ~0.13 s frame at 100k triangles, and
