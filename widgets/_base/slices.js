@@ -86,14 +86,14 @@ function render({ model, el }) {
   cv.style.display = "block";
   cv.style.outline = "none";
   cv.style.cursor = "crosshair";
-  cv.dataset.pictures = "0"; // pictures received and drawn (browser tests watch it)
+  cv.dataset.pictures = "0"; // pictures of the large view received and drawn (browser tests watch it)
   cv.setAttribute("data-jp-suppress-context-menu", ""); // the right button is the window drag, not Lab's menu
   cv.setAttribute("data-lm-suppress-shortcuts", "true"); // the keys are the viewer's, not the notebook's
   cv.setAttribute("data-p-suppress-shortcuts", "true");
   el.appendChild(cv);
   const ctx = cv.getContext("2d");
   const off = [0, 1, 2].map(() => document.createElement("canvas"));
-  const drawn = [null, null, null]; // the bytes each offscreen canvas holds
+  const drawn = [null, null, null]; // the picture (the model's value) each offscreen canvas holds
   let cross = null; // the crosshair's (row, col) per pane drawn at once after a click
   let gesture = null, frame = 0, pendingMove = null;
 
@@ -110,9 +110,10 @@ function render({ model, el }) {
   }
 
   function picture(n, p) {
-    const b = bytesOf(model.get("pic" + n));
-    if (!b || b.length !== p.rows * p.cols * 3) return null;
-    if (drawn[n] !== b) {
+    const v = model.get("pic" + n);
+    if (drawn[n] !== v) { // a new picture from the kernel
+      const b = bytesOf(v);
+      if (!b || b.length !== p.rows * p.cols * 3) return null;
       const c = off[n];
       c.width = p.cols; c.height = p.rows;
       const g = c.getContext("2d"), img = g.createImageData(p.cols, p.rows), d = img.data;
@@ -120,8 +121,8 @@ function render({ model, el }) {
         d[t] = b[s]; d[t + 1] = b[s + 1]; d[t + 2] = b[s + 2]; d[t + 3] = 255;
       }
       g.putImageData(img, 0, 0);
-      drawn[n] = b;
-      cv.dataset.pictures = String(Number(cv.dataset.pictures) + 1);
+      drawn[n] = v;
+      if (n === 0) cv.dataset.pictures = String(Number(cv.dataset.pictures) + 1);
     }
     return off[n];
   }
@@ -192,7 +193,12 @@ function render({ model, el }) {
     });
   }
 
-  const redraw = () => { if (!frame) frame = requestAnimationFrame(draw); };
+  // one draw after the changes of one message (or one mouse event), before the browser paints its next frame
+  const redraw = () => {
+    if (frame) return;
+    frame = 1;
+    queueMicrotask(draw);
+  };
 
   // the pane and picture pixel under a mouse event (row, col null off the picture)
   function where(ev) {
@@ -318,7 +324,7 @@ function render({ model, el }) {
   for (const name of ["circles", "cursor", "outline"]) model.on("change:" + name, redraw);
   model.on("change:limits", redraw);
   draw();
-  return () => { if (frame) cancelAnimationFrame(frame); };
+  return () => {};
 }
 
 export default { render };
