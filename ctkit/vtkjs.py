@@ -33,7 +33,9 @@ So the document
   (:data:`INTERACTIVE_TRIANGLES`) triangles, a second, coarser copy of the big
   meshes (hidden), which the page shows instead of the full copy while the
   mouse turns or zooms the view and puts back when it is released;
-* draws that coarse copy first when it loads, then the full one.
+* draws that coarse copy first when it loads, then the full one, whose arrays
+  are packed apart (raw deflate, read by the browser's ``DecompressionStream``)
+  and decoded only after that first frame.
 
 The page marks its state on ``document.body.dataset``: ``ctkitDrawnMs`` (the
 first frame with the meshes, ms from the document's start), ``ctkitFullMs``
@@ -56,6 +58,7 @@ import json
 import re
 import sys
 import zipfile
+import zlib
 
 from .errors import MissingDependencyError
 
@@ -88,7 +91,7 @@ _CSP = ("default-src 'none'; script-src 'unsafe-inline' 'unsafe-eval' blob:; sty
 # one it was turned from (SIG).
 _VIEW_JS = """<script>
 (() => {
-  const KEY = %(key)s, SIG = %(sig)s, LOD = %(lod)s, SCALE = %(scale)s, kernel = JSON.parse(SIG), body = document.body.dataset;
+  const KEY = %(key)s, SIG = %(sig)s, LOD = %(lod)s, SCALE = %(scale)s, LATER = %(later)s, kernel = JSON.parse(SIG), body = document.body.dataset;
   let store = {};
   try { if (KEY) store = window.parent.ctkitSceneCameras = window.parent.ctkitSceneCameras || {}; } catch (e) {}
   const near = (a, b) => a.every((v, i) => Math.abs(v - b[i]) <= 1e-6 * (1 + Math.abs(b[i])));
@@ -118,32 +121,51 @@ _VIEW_JS = """<script>
     done = camera(rw);
     const pairs = LOD.map(([f, c]) => [ctx.getInstance(f), ctx.getInstance(c)]).filter(([f, c]) => f && c);
     const shown = () => rw.getRenderers().some((r) => r.getActors().some((a) => a.getVisibility() && hasPoints(a)));
-    const view = rw.getViews()[0];
+    const view = rw.getViews()[0], it = rw.getInteractor();
     let still = null;  // the canvas size at rest, while the view turns at SCALE of it
-    const detail = (coarse) => {
+    let full = !pairs.length;  // the full copies' arrays are there
+    const detail = (turning) => {
+      const coarse = turning || !full;
       for (const [f, c] of pairs) { f.setVisibility(!coarse); c.setVisibility(coarse); }
-      if (coarse && SCALE < 1 && !still) {
+      if (turning && SCALE < 1 && !still) {
         still = view.getSize().slice();
         view.setSize(Math.max(1, Math.round(still[0] * SCALE)), Math.max(1, Math.round(still[1] * SCALE)));
-      } else if (!coarse && still) {
+      } else if (!turning && still) {
         view.setSize(...still);
         still = null;
       }
-      body.ctkitDetail = coarse ? "interactive" : "full";
+      body.ctkitDetail = turning ? "interactive" : full ? "full" : "first";
     };
-    detail(false);
-    for (const [f, c] of pairs) { f.setVisibility(false); c.setVisibility(true); }  // the coarse copies first
-    if (pairs.length) body.ctkitDetail = "first";
-    const it = rw.getInteractor();
+    detail(false);  // the coarse copies first
+    const showFull = () => setTimeout(() => { full = true; if (!it.isAnimating()) { detail(false); rw.render(); } }, 0);
     it.onRenderEvent(() => {
       if (!body.ctkitDrawnMs && shown()) {
         body.ctkitDrawnMs = now();
-        if (pairs.length) setTimeout(() => { if (!it.isAnimating()) { detail(false); rw.render(); } }, 0);
+        if (!full) (LATER ? window.global.ctkitLoadLater() : Promise.resolve()).then(showFull);
       }
-      if (body.ctkitDetail === "full" && !body.ctkitFullMs && shown()) body.ctkitFullMs = now();
+      if (full && !turning() && !body.ctkitFullMs && shown()) body.ctkitFullMs = now();
     });
+    const turning = () => body.ctkitDetail === "interactive";
+    (function first() {  // draw as soon as the first arrays are in (the full copies' may come later)
+      if (body.ctkitDrawnMs) return;
+      if (shown()) rw.render(); else setTimeout(first, 10);
+    })();
     it.onStartAnimation(() => detail(true));
     it.onEndAnimation(() => detail(false));  // the interactor draws once more after this
+  };
+  // the full copies' arrays, kept out of the scene the viewer decodes first (raw deflate of {hash: content})
+  let later = null;
+  const waiting = [], packed = document.getElementById("ctkit-later");  // read now: the viewer empties the body
+  const laterText = packed ? packed.textContent.trim() : "";
+  window.global.ctkitLater = (hash) => new Promise((res) => later ? res(later[hash]) : waiting.push([hash, res]));
+  window.global.ctkitLoadLater = async () => {
+    const bin = atob(laterText);
+    const bytes = new Uint8Array(bin.length);
+    for (let i = 0; i < bin.length; i++) bytes[i] = bin.charCodeAt(i);
+    const stream = new Blob([bytes]).stream().pipeThrough(new DecompressionStream("deflate-raw"));
+    later = JSON.parse(await new Response(stream).text());
+    waiting.splice(0).forEach(([hash, res]) => res(later[hash]));
+    await new Promise((res) => setTimeout(res, 0));  // the viewer sets the arrays meanwhile
   };
   let tries = 0;
   (function poll() {  // without the viewer's call (another trame-vtk): the camera only
@@ -162,6 +184,9 @@ _VIEWER_PATCHES = (
      'powerPreference:"high-performance",antialias:!1})=>{const l=typeof WebGL2'),
     ("hook", "a.synchronize(s.scene),a.render()",
      "a.synchronize(s.scene),global.ctkitSynchronized&&global.ctkitSynchronized(n,r),a.render()"),
+    ("later", "r.setFetchArrayFunction(o=>Promise.resolve(s.hashes[o].content))",
+     "r.setFetchArrayFunction(o=>s.hashes[o].content==null&&global.ctkitLater?global.ctkitLater(o):"
+     "Promise.resolve(s.hashes[o].content))"),
 )
 
 
@@ -558,9 +583,16 @@ def _document(render_window, serializers, viewer: dict, pairs, *, key: str, titl
     _hide(scene, {c for _, c in lod})  # the coarse copies: shown by the page while the view turns
     scene["extra"] = {"vtkRefId": window_id, "centerOfRotation": camera.GetFocalPoint(),
                       "camera": serializers.reference_id(camera)}
-    hashes = {}
+    later = set()
+    if lod and viewer["later"]:  # the full copies' own arrays: decoded once the coarse copies are drawn
+        full_ids = {f for f, _ in lod}
+        later = _hashes(scene, keep=full_ids) - _hashes(scene, skip=full_ids)
+    hashes, deferred = {}, {}
     for entry in serializers.extract_array_hash(scene):
-        hashes[entry["hash"]] = dict(**entry, content=ctx.get_cached_data_array(entry["hash"], False))
+        content = ctx.get_cached_data_array(entry["hash"], False)
+        if entry["hash"] in later:
+            deferred[entry["hash"]], content = content, None
+        hashes[entry["hash"]] = dict(**entry, content=content)
     index = json.dumps({"hashes": hashes, "scene": scene})
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as zf:  # a fixed date: the same scene gives the same document
@@ -570,5 +602,24 @@ def _document(render_window, serializers, viewer: dict, pairs, *, key: str, titl
     doc = re.sub(r"<title>.*?</title>", lambda _: f"<title>{html.escape(title)}</title>", doc, count=1)
     doc = doc.replace("<head>", f'<head><meta http-equiv="Content-Security-Policy" content="{_CSP}">', 1)
     js = _VIEW_JS % {"key": json.dumps(key), "sig": json.dumps(_camera_signature(camera)),
-                     "lod": json.dumps(lod if viewer["hook"] else []), "scale": json.dumps(INTERACTIVE_SCALE)}
+                     "lod": json.dumps(lod if viewer["hook"] else []), "scale": json.dumps(INTERACTIVE_SCALE),
+                     "later": json.dumps(bool(deferred))}
+    if deferred:
+        z = zlib.compressobj(1, zlib.DEFLATED, -15)  # raw deflate, as the browser's DecompressionStream reads it
+        data = z.compress(json.dumps(deferred).encode()) + z.flush()
+        js = f'<script type="application/octet-stream" id="ctkit-later">{_b64(data)}</script>' + js
     return doc.replace("</body>", js + "</body>", 1)
+
+
+def _hashes(node: dict, *, keep: set | None = None, skip: set = frozenset(), inside: bool = False) -> set:
+    """Array hashes a serialized scene tree refers to: only under the nodes ``keep`` (all when None), none under
+    the nodes ``skip``."""
+    if node.get("id") in skip:
+        return set()
+    inside = inside or keep is None or node.get("id") in keep
+    out = set()
+    if inside:
+        out = {e["hash"] for e in _vtkjs()[0].extract_array_hash({"properties": node.get("properties") or {}})}
+    for d in node.get("dependencies") or []:
+        out |= _hashes(d, keep=keep, skip=skip, inside=inside)
+    return out

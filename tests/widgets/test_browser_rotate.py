@@ -108,8 +108,15 @@ REPORT = ("import json; s = w._scene; print(json.dumps({'mode': s.mode, 'exports
 FRAME = ".ctkit-scene-rotate iframe"
 
 
-def _wait_drawn(page, timeout: float = 30.0) -> np.ndarray:
-    return wait_drawn(page, FRAME, "rotatable view", timeout)
+# The vtk.js document in the iframe ``sel`` has drawn its first frame with the meshes (a flag it sets).
+FIRST_FRAME = """(sel) => { const f = document.querySelector(sel); const d = f && f.contentDocument;
+  return !!(d && d.body && d.body.dataset.ctkitDrawnMs); }"""
+
+
+def _wait_drawn(page, selector: str = FRAME, what: str = "rotatable view", timeout: float = 30.0) -> np.ndarray:
+    """Pixels of the vtk.js view once drawn (its flag first: screenshots while it loads would slow it down)."""
+    page.wait_for_function(FIRST_FRAME, arg=selector, timeout=timeout * 1000, polling=50)
+    return wait_drawn(page, selector, what, timeout)
 
 
 def _frame_flag(page) -> str | None:
@@ -180,7 +187,7 @@ def test_rotate_the_3d_view_with_the_mouse_offline(lab):  # noqa: F811 - the fix
         t2 = time.perf_counter()
         big_clicked = page.evaluate(NOW)
         page.locator(".ctkit-big .ctkit-scene-mode button", has_text="rotate").click()
-        wait_drawn(page, BIG, "decimated view", 60.0)
+        _wait_drawn(page, BIG, "decimated view", 60.0)
         big_shown_s = time.perf_counter() - t2
         big = json.loads(page.evaluate(KERNEL_EXEC, BIG_REPORT))
         assert big["full"] == big["kernel_cells"] > 150_000 and 50_000 < big["shown"] <= 100_000, big

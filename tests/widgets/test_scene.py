@@ -10,6 +10,7 @@ import re
 import sys
 import threading
 import zipfile
+import zlib
 
 import numpy as np
 import pytest
@@ -352,6 +353,14 @@ def test_big_scene_carries_a_hidden_coarse_copy_to_turn():
         assert len(lod) == 1 and lod[0][1] == hidden[0] and lod[0][0] in {a["id"] for a in actors}
         cells = sorted(p["properties"]["polys"]["size"] // 4 for p in nodes(scene_tree, "vtkPolyData"))
         assert cells[0] == marker.n_cells and cells[1] <= 4_000 - marker.n_cells < cells[2] <= 20_000
+        # the full copy's arrays come after the scene the viewer decodes first: raw deflate of {hash: content}
+        idx = index(doc)
+        deferred = {h for h, e in idx["hashes"].items() if e["content"] is None}
+        packed = re.search(r'<script type="application/octet-stream" id="ctkit-later">([^<]+)</script>', doc)
+        later = json.loads(zlib.decompress(base64.b64decode(packed.group(1)), -15))
+        assert deferred and set(later) == deferred and all(later.values())
+        full_actor = next(a for a in actors if a["id"] == lod[0][0])
+        assert deferred == {h for h in deferred if h in json.dumps(full_actor)}  # the full copy's own arrays only
         assert pl.renderer.GetActors().GetNumberOfItems() == 2  # the coarse actor was only lent to the export
         assert a_big.mapper.GetInput() is big or a_big.mapper.GetInput().n_cells == big.n_cells
         whole = vtkjs_document(pl.render_window, max_triangles=None, interactive_triangles=None)
