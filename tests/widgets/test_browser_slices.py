@@ -4,9 +4,11 @@ Same set-up as ``test_browser.py`` (its private JupyterLab fixture, Debian's
 Chromium driven by Playwright). Each latency is measured in the page: from
 the browser event (key, wheel, mouse button or move) to the first frame in
 which the canvas's pixels differ. Zoom, pan and the crosshair's lines are
-drawn by the viewer's front end at once; a slice step and a window drag go
-to the kernel and come back as a new raw picture. For the crosshair also the
-time until the kernel's new slice is drawn (the canvas's picture count). The
+drawn by the viewer's front end at once; a slice step shows the slice the
+kernel rendered ahead at once too, and the kernel's own frame of it follows;
+a window drag goes to the kernel and comes back as a new raw picture. For the
+slice step and the crosshair also the time until the kernel's new slice is
+drawn (the canvas's picture count). The
 medians are printed; the test checks what each action did (slice, limits,
 window, crosshair), not times.
 """
@@ -34,7 +36,7 @@ CELLS = [
 
 REPORT = ("import json; c = v._canvas; print(json.dumps({'params': v.get_params(), 'panes': c.panes, "
           "'limits': c.view_limits(), 'crosshair': c.crosshair, 'draw_s': c.draw_seconds, "
-          "'picture_bytes': [0 if p.image is None else p.image.nbytes for p in c.views]}))")
+          "'picture_bytes': [0 if p.image is None else p.image.nbytes for p in c.views], 'cursor': v.cursor}))")
 
 # Arm a watcher: the ms from the next `event` on the page to the first frame whose canvas pixels differ
 # (or, with `picture`, in which the canvas drew a new picture from the kernel).
@@ -49,7 +51,7 @@ ARM = """([sel, event, picture]) => {
     const t0 = performance.now(), base = mark();
     const loop = () => {
       const t = performance.now() - t0;
-      if (mark() !== base) { window.ctkitLatency = t; return; }
+      if (mark() !== base) { window.ctkitLatency = t; window.ctkitSum = sum(); return; }
       if (t > 5000) { window.ctkitLatency = -1; return; }
       requestAnimationFrame(loop);
     };
@@ -59,6 +61,14 @@ ARM = """([sel, event, picture]) => {
 }"""
 
 CANVAS = ".ctkit-viewer-canvas canvas"
+
+# The canvas's pixel checksum (as ARM takes it) and its count of the kernel's pictures.
+SUM = """(sel) => {
+  const cv = document.querySelector(sel), d = cv.getContext("2d").getImageData(0, 0, cv.width, cv.height).data;
+  let s = 0;
+  for (let i = 0; i < d.length; i += 7) s = (s * 31 + d[i]) | 0;
+  return [s, cv.dataset.pictures];
+}"""
 
 
 def _latency(page, event: str, action, *, picture: bool = False) -> float:
@@ -79,6 +89,14 @@ def _report(page) -> dict:
     return json.loads(page.evaluate(KERNEL_EXEC, REPORT))
 
 
+def _mm_at(limits, box, x, y):
+    """The (x, y) mm under page point (x, y) of the one-view canvas at ``box``, with the view's ``limits``."""
+    from widgets._base.viewgeom import view_transform
+
+    _, (a, d, e, f) = view_transform((0, 0, box["width"], box["height"]), limits)
+    return (x - box["x"] - e) / a, (y - box["y"] - f) / d
+
+
 def test_slice_zoom_pan_window_and_crosshair_latencies_in_jupyterlab(lab):  # noqa: F811 - the fixture
     write_notebook(lab["root"] / "slices.ipynb", CELLS)
     with chromium(lab["tmp"] / "chromium-profile", viewport=(1280, 800)) as ctx:
@@ -92,11 +110,26 @@ def test_slice_zoom_pan_window_and_crosshair_latencies_in_jupyterlab(lab):  # no
         box = canvas.bounding_box()
         cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
         page.mouse.click(cx, cy)  # focus the canvas for its keys
+        time.sleep(0.3)
+        box = canvas.bounding_box()  # where it is once its cell is active (the notebook may have scrolled)
+        cx, cy = round(box["x"] + box["width"] / 2), round(box["y"] + box["height"] / 2)  # whole pixels, as events
         start = _report(page)["params"]["index"]
         ms = {}
 
-        ms["slice (arrow key)"] = [_latency(page, "keydown", lambda: page.keyboard.press("ArrowUp")) for _ in range(4)]
-        assert _report(page)["params"]["index"] == start + 4
+        first, kernel = [], []
+        for _ in range(4):  # the first frame (the slice the kernel rendered ahead), and the kernel's own
+            count = page.evaluate(SUM, CANVAS)[1]
+            first.append(_latency(page, "keydown", lambda: page.keyboard.press("ArrowUp")))
+            shown = page.evaluate("() => window.ctkitSum")
+            end = time.monotonic() + 10
+            while time.monotonic() < end and page.evaluate(SUM, CANVAS)[1] == count:
+                time.sleep(0.02)
+            time.sleep(0.1)
+            assert page.evaluate(SUM, CANVAS)[0] == shown, "the kernel's frame differs from the slice shown ahead"
+            kernel.append(_latency(page, "keydown", lambda: page.keyboard.press("ArrowUp"), picture=True))
+        ms["slice (arrow key)"] = first
+        ms["slice (... the kernel's frame of it)"] = kernel
+        assert _report(page)["params"]["index"] == start + 8
 
         full = _report(page)["limits"]
 
@@ -110,7 +143,9 @@ def test_slice_zoom_pan_window_and_crosshair_latencies_in_jupyterlab(lab):  # no
         r = _report(page)
         zoomed = r["limits"]
         assert abs(zoomed[0][1] - zoomed[0][0]) < 0.6 * abs(full[0][1] - full[0][0])
-        assert r["params"]["index"] == start + 4  # the wheel with Ctrl did not step the slice
+        assert r["params"]["index"] == start + 8  # the wheel with Ctrl did not step the slice
+        # the point under the mouse stayed there (the browser's zoom, told to the kernel)
+        assert _mm_at(zoomed, box, cx + 40, cy - 30) == pytest.approx(_mm_at(full, box, cx + 40, cy - 30), abs=0.05)
 
         pan = []
         page.mouse.move(cx, cy)
@@ -121,6 +156,18 @@ def test_slice_zoom_pan_window_and_crosshair_latencies_in_jupyterlab(lab):  # no
         ms["pan (middle drag)"] = pan
         panned = _report(page)["limits"]
         assert panned[0][0] > zoomed[0][0] and panned[1] == pytest.approx(zoomed[1])
+        # the voxel under the mouse in the zoomed and panned view: the read-out names it
+        hx, hy = cx + 70, cy + 50
+        page.mouse.move(hx, hy)
+        x_mm, y_mm = _mm_at(panned, canvas.bounding_box(), hx, hy)
+        want = [round(x_mm / 0.35), round(y_mm / 0.35), start + 8]
+        end, got = time.monotonic() + 10, None
+        while time.monotonic() < end:
+            got = (_report(page)["cursor"] or {}).get("ijk")
+            if got is not None and list(got) == want:
+                break
+            time.sleep(0.1)
+        assert got is not None and list(got) == want, (got, want)
 
         window = []
         page.mouse.move(cx, cy)
@@ -159,7 +206,7 @@ def test_slice_zoom_pan_window_and_crosshair_latencies_in_jupyterlab(lab):  # no
             page.mouse.move(wide["x"] + wide["width"] * 0.3, wide["y"] + wide["height"] * 0.45)  # the read-out
             time.sleep(1.0)
             page.screenshot(path=str(REPO / "notebooks" / "figures" / "widget_slices.png"))
-        assert r["params"]["index"] == r["crosshair"][2] != start + 4
+        assert r["params"]["index"] == r["crosshair"][2] != start + 8
 
     print("\nslice viewer latencies in the browser, event -> new frame (ms, median of the runs):")
     for what, runs in ms.items():

@@ -107,6 +107,13 @@ def test_right_drag_sets_the_window_and_presets_too(viewer):
     mouse(viewer, CSS, "button_release", 10, 20, button=2, buttons=0)
     level, width = viewer.get_params()["window"]
     assert level == 0.0 and width > 2000.0
+    mouse(viewer, CSS, "button_press", 10, 10, button=2, buttons=2)
+    mouse(viewer, CSS, "motion_notify", 10, 20, button=2, buttons=2)
+    dragged = viewer.get_params()["window"]
+    assert dragged[1] > width
+    mouse(viewer, CSS, "motion_notify", 10, 25, button=0, buttons=0)  # the button came up outside the canvas
+    mouse(viewer, CSS, "motion_notify", 10, 28, button=0, buttons=0)
+    assert viewer.get_params()["window"] == dragged
     c.set_window("full range")
     assert viewer.get_params()["window"] == (0.0, 2000.0)
     control(viewer, "ctkit-viewer-window").value = "soft tissue"
@@ -136,6 +143,21 @@ def test_three_views_follow_the_crosshair(viewer):
     mouse(viewer, CSS, "scroll", 2, 5, pane=2, step=-1)  # the wheel in the sagittal view steps its slice
     assert c.crosshair[0] == 4 and c.views[2].index == 4
     assert len(c.png()) > 0
+
+
+def test_the_slices_either_side_go_ahead_and_are_dropped_when_the_picture_changes(viewer):
+    canvas = control(viewer, CSS)
+    viewer.set_params(index=3)
+    shape = viewer.slice_viewer.views[0].image.shape
+    assert canvas.ahead == {"plane": "axial", "lo": 2, "hi": 4}
+    for name, i in (("ahead_lo", 2), ("ahead_hi", 4)):
+        want = viewer._render("axial", i)
+        assert np.frombuffer(getattr(canvas, name), np.uint8).reshape(shape).tolist() == want.tolist()
+    assert canvas.ahead_hi != canvas.pic0  # slice 3 (shown) holds the 777 HU voxel, slice 4 does not
+    viewer.set_params(index=0)
+    assert canvas.ahead == {"plane": "axial", "lo": None, "hi": 1} and canvas.ahead_lo == b""
+    viewer.set_params(window=(1000, 400))  # the same slice, a new picture (1000 HU grey): the ones ahead are stale
+    assert canvas.ahead == {} and canvas.ahead_hi == b""
 
 
 def test_keys_step_the_slice_switch_the_plane_and_undo():

@@ -44,7 +44,11 @@ def canvas_class():
     shown), ``pic0``..``pic2`` (each view's picture, rows x cols x 3 uint8
     bytes), ``limits`` (per view (x0, x1), (y0, y1) mm; the browser sets them
     when it zooms or pans), ``circles``, ``cursor``, ``outline`` (over the
-    large view, in its pixels) and ``volume_size`` (i, j, k voxels).
+    large view, in its pixels), ``volume_size`` (i, j, k voxels) and the
+    slices either side of the large view's, rendered ahead (``ahead``:
+    ``plane``, ``lo`` and ``hi`` slice index or None; ``ahead_lo``,
+    ``ahead_hi`` their pictures), which the browser shows at once when a key
+    or the wheel steps the slice, until the kernel's frame comes.
     """
     global _CANVAS_CLASS
     if _CANVAS_CLASS is None:
@@ -65,6 +69,9 @@ def canvas_class():
             cursor = t.List(None, allow_none=True).tag(sync=True)
             outline = t.List([]).tag(sync=True)
             volume_size = t.List(None, allow_none=True).tag(sync=True)
+            ahead = t.Dict({}).tag(sync=True)
+            ahead_lo = t.Bytes(b"").tag(sync=True)
+            ahead_hi = t.Bytes(b"").tag(sync=True)
 
         _CANVAS_CLASS = _SliceCanvasWidget
     return _CANVAS_CLASS

@@ -96,6 +96,7 @@ function render({ model, el }) {
   const drawn = [null, null, null]; // the picture (the model's value) each offscreen canvas holds
   let cross = null; // the crosshair's (row, col) per pane drawn at once after a click
   let gesture = null, frame = 0, pendingMove = null;
+  let predicted = null; // the slice shown from the kernel's slices ahead, until its own frame comes
 
   const panes = () => model.get("panes");
   const limits = () => model.get("limits");
@@ -109,22 +110,40 @@ function render({ model, el }) {
     return [w, h, r];
   }
 
+  function decode(n, b, p) {
+    const c = off[n];
+    c.width = p.cols; c.height = p.rows;
+    const g = c.getContext("2d"), img = g.createImageData(p.cols, p.rows), d = img.data;
+    for (let s = 0, t = 0; s < b.length; s += 3, t += 4) {
+      d[t] = b[s]; d[t + 1] = b[s + 1]; d[t + 2] = b[s + 2]; d[t + 3] = 255;
+    }
+    g.putImageData(img, 0, 0);
+  }
+
   function picture(n, p) {
     const v = model.get("pic" + n);
     if (drawn[n] !== v) { // a new picture from the kernel
       const b = bytesOf(v);
       if (!b || b.length !== p.rows * p.cols * 3) return null;
-      const c = off[n];
-      c.width = p.cols; c.height = p.rows;
-      const g = c.getContext("2d"), img = g.createImageData(p.cols, p.rows), d = img.data;
-      for (let s = 0, t = 0; s < b.length; s += 3, t += 4) {
-        d[t] = b[s]; d[t + 1] = b[s + 1]; d[t + 2] = b[s + 2]; d[t + 3] = 255;
-      }
-      g.putImageData(img, 0, 0);
+      decode(n, b, p);
       drawn[n] = v;
-      if (n === 0) cv.dataset.pictures = String(Number(cv.dataset.pictures) + 1);
+      if (n === 0) { cv.dataset.pictures = String(Number(cv.dataset.pictures) + 1); predicted = null; }
     }
     return off[n];
+  }
+
+  // a key or the wheel steps the large view's slice: show the slice rendered ahead, if the kernel sent it
+  function predict(step) {
+    const p = panes()[0], a = model.get("ahead");
+    if (!p || !a || a.plane !== p.plane || !step) return;
+    const target = (predicted ?? p.index) + step;
+    const name = target === a.lo ? "ahead_lo" : target === a.hi ? "ahead_hi" : null;
+    const b = name && bytesOf(model.get(name));
+    if (!b || b.length !== p.rows * p.cols * 3) return;
+    picture(0, p); // the kernel's latest first, so that it does not come over the prediction
+    decode(0, b, p);
+    predicted = target;
+    redraw();
   }
 
   function dash(style) {
@@ -172,7 +191,9 @@ function render({ model, el }) {
           ctx.ellipse(col * p.cmm, row * p.rmm, rad, rad, 0, 0, 2 * Math.PI);
           px(); ctx.stroke();
         };
-        for (const [row, col, rad, colour, style] of model.get("circles")) ring(row, col, rad, colour, style, 1.5);
+        if (predicted === null) { // the seed circles are the kernel's slice's
+          for (const [row, col, rad, colour, style] of model.get("circles")) ring(row, col, rad, colour, style, 1.5);
+        }
         const cur = model.get("cursor");
         if (cur) ring(cur[0], cur[1], cur[2], cur[3], "-", 1.2);
         const ol = model.get("outline");
@@ -272,7 +293,10 @@ function render({ model, el }) {
     const step = ev.deltaY < 0 ? 1 : ev.deltaY > 0 ? -1 : 0;
     if (!step) return;
     if (ev.ctrlKey || ev.altKey || ev.metaKey) zoomAt(w, Math.pow(ZOOM_STEP, step));
-    else send("scroll", ev, w, { step, button: 0 });
+    else {
+      if (w.n === 0) predict(step);
+      send("scroll", ev, w, { step, button: 0 });
+    }
   }, { passive: false });
 
   cv.addEventListener("mousedown", (ev) => {
@@ -290,6 +314,7 @@ function render({ model, el }) {
 
   function move(ev) {
     const w = where(ev);
+    if (gesture && !(ev.buttons & 5)) gesture = null; // the button came up outside the canvas
     if (gesture) {
       const a = gesture.L.toMM(...gesture.start), b = gesture.L.toMM(w.x, w.y), full = panes()[gesture.n].full;
       setLimits(gesture.n, [panAxis(gesture.lim[0], a[0] - b[0], full[0]), panAxis(gesture.lim[1], a[1] - b[1], full[1])]);
@@ -316,6 +341,7 @@ function render({ model, el }) {
     if (["shift", "control", "alt", "meta"].includes(k)) return;
     if (["up", "down", "pageup", "pagedown"].includes(k) || k.endsWith("+z")) ev.preventDefault();
     ev.stopPropagation(); // JupyterLab's notebook keys (1, 2, 3, a, c...) stay out of it
+    predict(k === "up" || k === "pageup" ? 1 : k === "down" || k === "pagedown" ? -1 : 0);
     model.send({ type: "key", key: k });
   });
 

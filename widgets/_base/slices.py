@@ -195,6 +195,7 @@ class SliceViewer:
         self._get_window = self._set_window = self._undo = None
         self._hu_range = (-1024.0, 3071.0)
         self._panes = 1
+        self._ahead_due = self._ahead_stale = False
 
         self._w_layout = ipw.ToggleButtons(options=[("1 view", 1), ("3 views", 3)], value=1,
                                            style={"button_width": "76px"})
@@ -282,7 +283,12 @@ class SliceViewer:
         """Show the widget's (rows, cols, 3) uint8 picture of its plane; pixels are ``pixel_mm`` = (row, col) mm."""
         plane, index = self._main_slice()
         with self.lock:
+            before = (self._main.plane, self._main.index)
             self._set_pane(self._main, plane, index, rgb, pixel_mm)
+            if (plane, index) != before:
+                self._ahead_due = True  # a new slice: its neighbours go after its frame
+            elif not self._main.sent:
+                self._ahead_stale = True  # the slice's picture changed (edit, window): so may its neighbours'
             if self.crosshair is not None and plane is not None:
                 ijk = list(self.crosshair)
                 ijk[NORMAL[plane]] = int(index)
@@ -345,9 +351,35 @@ class SliceViewer:
             c.circles = list(self._circles)
             c.cursor = None if self._cursor is None else list(self._cursor)
             c.outline = list(self._outline)
+            if self._ahead_stale:
+                c.ahead, c.ahead_lo, c.ahead_hi = {}, b"", b""
+                self._ahead_stale = False
         self.draws += 1
         self._draw_s.append(time.perf_counter() - t0)
         del self._draw_s[:-50]
+        if self._ahead_due:
+            self._send_ahead()
+
+    def _send_ahead(self) -> None:
+        """Render the slices either side of the large view's and send them, after its frame has gone.
+
+        The browser shows one of them at once when a key or the wheel steps
+        the slice (the widgets step by one), until the kernel's own frame of
+        that slice comes; the seed circles wait for it.
+        """
+        with self.lock:
+            self._ahead_due = False
+            plane, index = self._main.plane, self._main.index
+            if self._render is None or plane is None or index is None or self._slice_w is None:
+                return
+            lo = index - 1 if index > int(self._slice_w.min) else None
+            hi = index + 1 if index < int(self._slice_w.max) else None
+            pics = [b"" if i is None else np.ascontiguousarray(self._render(plane, i), dtype=np.uint8).tobytes()
+                    for i in (lo, hi)]
+            c = self.widget
+            with c.hold_sync():
+                c.ahead_lo, c.ahead_hi = pics
+                c.ahead = {"plane": plane, "lo": lo, "hi": hi}
 
     def png(self) -> bytes:
         """The views as the browser shows them, as PNG bytes (drawn with PIL here, with or without a browser)."""
@@ -593,6 +625,8 @@ class SliceViewer:
             p = (self._main, *self._sides)[n]
         rc = None if p is None else self._pixel(p, row, col)
         g = self._gesture
+        if g is not None and kind == "move" and not event.buttons & 2:
+            self._gesture = g = None  # the right button came up outside the canvas: the drag ended there
         if g is not None and kind in ("move", "release"):
             self._gesture_step(g, event, done=kind == "release")
             return
