@@ -218,7 +218,10 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
         views = flow([self._canvas.panel, self._scene.widget])
         slice_box = ipw.VBox([self._w_plane, self._w_slice])
         apply_box = ipw.HBox([self._w_apply, self._w_progress, self._w_status])
-        self.widget = ipw.VBox([flow([self._hu.widget, self._w_preset]), views,
+        hu_row = self._hu.widget.children[0]  # the preset wraps with the range's entries, not on a line of its own
+        self._w_preset.layout.flex = "0 0 auto"
+        hu_row.children = (*hu_row.children, self._w_preset)
+        self.widget = ipw.VBox([self._hu.widget, views,
                                 ipw.HBox([self._w_hist, ipw.VBox([slice_box, self._w_info])]), apply_box])
         self.widget.add_class("ctkit-threshold")
         self._set(lower=lower, upper=upper, plane=plane, index=index, window=window, opacity=opacity)

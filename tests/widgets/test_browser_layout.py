@@ -52,7 +52,8 @@ WIDGETS = {
     "threshold": "w_threshold = show('threshold', widgets.ThresholdWidget(ph.image, lower=226, upper=3071))",
     "snake": "w_snake = show('snake', widgets.SnakeWidget(ph.image, lower=226, upper=3071, "
              "seeds=[((28.8, 26.4, 20.0), 2.0)]))",
-    "grow": "w_grow = show('grow', widgets.GrowWidget(ph.image, labels={1: 'bone'}))",
+    "grow": "w_grow = show('grow', widgets.GrowWidget(ph.image, labels={1: 'bone'}, "
+            "seeds=[[28.8, 10.0, 20.0, 3.0, 1]]))",  # a seed in the body
     "edit": "w_edit = show('edit', widgets.EditWidget(ph.image, ph.labels, label=1, radius_mm=3.0))",
     "surface": "w_surface = show('surface', widgets.SurfaceWidget(ph.labels, n_iter=10, reduction=50))",
     "mesh": "w_mesh = show('mesh', widgets.MeshWidget(pv.Icosphere(radius=10.0, nsub=2), edge_length=5.0))",

@@ -239,7 +239,9 @@ class GrowWidget(GrowViews, PipelineParams, SliceParams, JobWidget):
                                             layout=ipw.Layout(width="90px")), "ctkit-grow-cancel")
         self._job_controls(ipw, "grow", run="Run", run_width="90px", progress_width="200px")
         self._w_legend = classed(ipw.HTML(), "ctkit-grow-legend")
-        self._w_plane = classed(ipw.ToggleButtons(options=PLANES, value="axial", description="plane"), "ctkit-plane")
+        self._w_plane = classed(ipw.ToggleButtons(options=PLANES, value="axial", description="plane",
+                                                  style={"button_width": "84px"}),  # as wide as the slice: the
+                                "ctkit-plane")  # 3-D view fits beside it in a 1280 px window with the file browser
         self._w_slice = classed(ipw.IntSlider(min=0, max=1, value=0, description="slice", continuous_update=True),
                                 "ctkit-slice-index")
         self._canvas = SliceViewer(size_px=canvas_px, css_class="ctkit-grow-canvas")
