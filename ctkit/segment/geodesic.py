@@ -33,7 +33,8 @@ _NO_LABEL = np.iinfo(np.int32).min  # voxels relaxed at once: temporaries of abo
 
 
 def geodesic_labels(nodes: np.ndarray, shape, spacing_zyx, sources: np.ndarray, source_labels: np.ndarray, *,
-                    node_cost: np.ndarray | None = None, limit: float | None = None):
+                    node_cost: np.ndarray | None = None, limit: float | None = None,
+                    source_dist: np.ndarray | None = None):
     """Multi-source geodesic distance and nearest-source label over a mask's voxels.
 
     Parameters
@@ -55,6 +56,10 @@ def geodesic_labels(nodes: np.ndarray, shape, spacing_zyx, sources: np.ndarray, 
     limit : float, optional
         Stop once every voxel closer than this (in cost-weighted mm) is
         settled; farther voxels keep distance ``inf`` and label 0.
+    source_dist : ndarray of float, shape (len(sources),), optional
+        Distance (cost-weighted mm, >= 0) every source starts with: a head
+        start of the others (e.g. a reach that differs from source to
+        source). Default 0.
 
     Returns
     -------
@@ -97,7 +102,10 @@ def geodesic_labels(nodes: np.ndarray, shape, spacing_zyx, sources: np.ndarray, 
     dist = np.full(n, np.inf)
     label = np.zeros(n, np.int32)
     sources = np.asarray(sources, np.int64)
-    dist[sources] = 0.0
+    if source_dist is None:
+        dist[sources] = 0.0
+    else:
+        np.minimum.at(dist, sources, np.asarray(source_dist, float))
     label[sources] = np.asarray(source_labels, np.int32)
     if n == 0 or sources.size == 0:
         return dist, label

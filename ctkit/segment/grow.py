@@ -129,6 +129,9 @@ class GrowReport:
         Chain ends cut by the scan's border whose unseeded neighbour's bone
         beyond the next disc's plane became background (``auto_background``
         with ``facet_cut``).
+    reach_by_label_mm : dict of int to float
+        The reach (mm along the bone) of every label set by ``body_reach``
+        (labels not listed reached ``reach_mm``).
     stages : dict of str to float
         Seconds per stage.
     warnings : tuple of str
@@ -145,6 +148,7 @@ class GrowReport:
     warnings: tuple = ()
     disc_planes: int = 0
     end_planes: int = 0
+    reach_by_label_mm: dict = field(default_factory=dict)
 
     def summary(self) -> str:
         """A few lines for a notebook or a log."""
@@ -270,6 +274,22 @@ class _WorkGrid:
         return tuple(round(float(v), 2) for v in w)
 
 
+def _far_bone(nodes, shape, h, src_label, seed_flat, seed_lab, reach_of: dict, reach: float) -> np.ndarray:
+    """Positions in ``nodes`` of the unseeded bone farther (along the bone) than its reach from every seed.
+
+    A seed of label k reaches ``reach_of.get(k, reach)`` mm (at most ``reach``): it starts with a head
+    start of ``reach`` minus that, so one shortest-path run answers for every label.
+    """
+    fg = seed_lab > 0
+    start = np.array([reach - min(reach_of.get(int(k), reach), reach) for k in seed_lab[fg]], float)
+    lim = reach * 1.0001
+    reach_d, _ = geodesic_labels(nodes, shape, h, seed_flat[fg], np.ones(int(fg.sum()), np.int32), limit=lim,
+                                 source_dist=start)
+    far = np.flatnonzero(~(reach_d <= lim))
+    del reach_d
+    return far[src_label.ravel()[nodes[far]] == 0]
+
+
 def _label_box(coarse: np.ndarray, f, fine_shape) -> tuple | None:
     """Fine-grid slices (of the growth box) around every labelled work voxel and its carry-back; None if none."""
     if not coarse.any():
@@ -321,6 +341,8 @@ def grow_from_seeds(
     work_spacing_mm: float = 2.0,
     facet_cut: bool = True,
     facet_offset_mm: float = 3.0,
+    body_reach: float | None = 4.5,
+    min_reach_mm: float = 80.0,
     progress: Callable[[float, str], object] | None = None,
     return_report: bool = False,
 ):
@@ -379,6 +401,28 @@ def grow_from_seeds(
         and laminae reach down behind the superior articular processes of
         the one below, past its disc (default 3 mm, see the module notes;
         0 continues the disc's plane itself).
+    body_reach : float or None
+        With ``auto_background`` and ``facet_cut``, each label of the chain
+        reaches ``body_reach`` times its body's radius (mm, the mean radius
+        of the cuts through its discs) along the bone, kept between
+        ``min_reach_mm`` and ``reach_mm``, instead of ``reach_mm``: a smaller
+        vertebra's processes end closer to its body, and the ribs leaving a
+        thoracic vertebra (whose heads the growth takes up to about half the
+        reach from the seed, where the far background meets it) are cut
+        closer to it. Labels with no disc keep ``reach_mm``. ``None``:
+        ``reach_mm`` for every label. Default 4.5, with ``min_reach_mm`` 80:
+        chosen by a sweep on the development CT of
+        :func:`ctkit.data.lumbar_ct` (3 mm voxels; disc radii 18-22 mm),
+        where T12 keeps the heads of the 12th ribs at a reach of 100 mm (Dice
+        0.909, surface distance 1.19 mm, volume 1.10) and comes to 0.920,
+        0.88 mm, 1.07; ``body_reach`` 4.2, 4.5, 4.7 and 5.0 with no lower
+        bound give T12 0.85, 0.88, 0.93 and 1.00 mm, L1-L5 unchanged, but with
+        seeds moved 3-6 mm a disc's radius varies from 12 to 22 mm and 4.2
+        drops T12 to Dice 0.68 in one trial (the far background enters its
+        body): the lower bound of 80 mm keeps every trial at or above its
+        value at a fixed reach of 100 mm.
+    min_reach_mm : float
+        Lower bound (mm) of the reach set by ``body_reach``.
     progress : callable, optional
         ``progress(fraction, message)``; returning ``False`` stops with
         :class:`ctkit.errors.Cancelled`.
@@ -438,6 +482,9 @@ def grow_from_seeds(
     jhu = validate.finite(joint_hu, "joint_hu", unit="HU")
     reach = validate.positive(reach_mm, "reach_mm", unit="mm")
     work = validate.positive(work_spacing_mm, "work_spacing_mm", unit="mm")
+    if body_reach is not None:
+        body_reach = validate.positive(body_reach, "body_reach")
+    min_reach = validate.positive(min_reach_mm, "min_reach_mm", unit="mm")
     facet_drop = validate.finite(facet_offset_mm, "facet_offset_mm", unit="mm")
     seeds = check_seeds(seeds, g, allow_background=True, allow_empty=initial is not None)
 
@@ -594,15 +641,12 @@ def grow_from_seeds(
     src_flat = np.flatnonzero(src_label.ravel()[nodes])
     src_lab = src_label.ravel()[nodes[src_flat]].astype(np.int32)
     n_far = 0
+    seed_flat, seed_lab = src_flat, src_lab  # the seeds alone, before any far background
     if auto_background:
-        fg = src_flat[src_lab > 0]
-        reach_d, _ = geodesic_labels(nodes, bone.shape, h, fg, np.ones(fg.size, np.int32), limit=reach * 1.0001)
-        far = np.flatnonzero(~(reach_d <= reach * 1.0001))
-        del reach_d
-        far = far[src_label.ravel()[nodes[far]] == 0]
+        far = _far_bone(nodes, bone.shape, h, src_label, seed_flat, seed_lab, {}, reach)
         n_far = int(far.size)
-        src_flat = np.concatenate([src_flat, far])
-        src_lab = np.concatenate([src_lab, np.full(far.size, -1, np.int32)])
+        src_flat = np.concatenate([seed_flat, far])
+        src_lab = np.concatenate([seed_lab, np.full(far.size, -1, np.int32)])
     _dist, node_label = geodesic_labels(nodes, bone.shape, h, src_flat, src_lab, node_cost=node_cost)
     del _dist
     node_label[node_label < 0] = 0
@@ -610,6 +654,7 @@ def grow_from_seeds(
     coarse = np.zeros(hu.shape, label_dtype)
     coarse.ravel()[nodes] = node_label
     planes = []
+    reach_of: dict = {}
     end_bg = []  # end_planes whose far side became background
     if facet_cut and weight > 0 and len(seed_centres) >= 2:
         centres_mm = {k: np.mean(v, axis=0) * h for k, v in seed_centres.items()}
@@ -617,6 +662,19 @@ def grow_from_seeds(
         # the plane is a joint: as costly as a clear joint space (sheetness 200 HU above joint_hu)
         barrier = 1.0 + weight * 200.0 / _JOINT_SCALE_HU
         n_beyond = 0
+        refar = False
+        if auto_background and planes and body_reach is not None:
+            # each label's reach in proportion to its body's size (the mean radius of its discs' cuts)
+            radii = {}
+            for pl in planes:
+                for k in (pl.lower, pl.upper):
+                    radii.setdefault(k, []).append(pl.radius_mm)
+            reach_of = {int(k): float(min(reach, max(min_reach, body_reach * np.mean(v)))) for k, v in radii.items()}
+            far = _far_bone(nodes, bone.shape, h, src_label, seed_flat, seed_lab, reach_of, reach)
+            n_far = int(far.size)
+            src_flat = np.concatenate([seed_flat, far])
+            src_lab = np.concatenate([seed_lab, np.full(far.size, -1, np.int32)])
+            refar = True
         if auto_background and planes:
             # a chain end with no background seed beyond it (the next bone cut by the scan's border): the bone
             # beyond the next disc's plane is that unseeded neighbour's, a background source cut off by that plane
@@ -639,7 +697,7 @@ def grow_from_seeds(
                for ep in end_bg]
         raised = plane_barrier(nodes, bone.shape, h, node_label, node_cost, own, barrier_cost=barrier,
                                offset_mm=facet_drop) or raised
-        if raised or n_beyond:
+        if raised or n_beyond or refar:
             _dist, node_label = geodesic_labels(nodes, bone.shape, h, src_flat, src_lab, node_cost=node_cost)
             del _dist
             node_label[node_label < 0] = 0
@@ -729,6 +787,7 @@ def grow_from_seeds(
         warnings=tuple(warnings_out),
         disc_planes=len(planes),
         end_planes=len(end_bg),
+        reach_by_label_mm=reach_of,
     )
     return img, rep
 

@@ -193,8 +193,8 @@ def test_real_lumbar_ct_every_vertebra_separated():
         d, sd = dice(a, b), surface_distance(a, b).mean
         vol = (L == k).sum() / (R == data.REFERENCE_LABELS[name]).sum()
         scores.append(d)
-        # measured 0.884-0.941 Dice, 0.63-1.20 mm, volume -2 % to +11 % (T12 keeps the 12th ribs' heads): a
-        # regression guard
+        # measured 0.884-0.941 Dice, 0.63-1.20 mm, volume -2 % to +7 % (T12, with body_reach, keeps less of the
+        # 12th ribs' heads): a regression guard
         assert d > 0.86 and sd < 1.5 and 0.93 < vol < 1.15, (name, d, sd, vol)
     assert np.mean(scores) > 0.9
 
@@ -239,6 +239,10 @@ def test_geodesic_labels_is_dijkstra_on_the_26_neighbour_graph():
     assert np.allclose(best, ref[finite], rtol=1e-6)
     near, _ = geodesic_labels(nodes, mask.shape, h, src, np.array([1, 2, 3]), node_cost=cost, limit=5.0)
     assert np.allclose(near[ref <= 5.0], ref[ref <= 5.0]) and not np.isfinite(near[ref > 12.0]).any()
+    start = np.array([0.0, 2.0, 7.0])  # a head start of the first sources
+    ahead, _ = geodesic_labels(nodes, mask.shape, h, src, np.array([1, 2, 3]), node_cost=cost, source_dist=start)
+    want = (by_src + start[:, None]).min(axis=0)
+    assert np.allclose(ahead[np.isfinite(want)], want[np.isfinite(want)], rtol=1e-6)
 
 
 def _facet_phantom(contact_z: int = 14):
@@ -365,3 +369,32 @@ def test_smooth_normals_lean_towards_the_neighbouring_discs():
     assert np.allclose(second.normal, (n0 + 0.5 * n45) / np.linalg.norm(n0 + 0.5 * n45))
     assert np.allclose(third.normal, n0) and np.allclose(first.point, 0) and first.radius_mm == 20.0
     assert all(np.allclose(p.normal, q.normal) for p, q in zip(smooth_normals(chain, 0.0), chain))
+
+
+def test_body_reach_cuts_a_long_rib_at_half_the_labels_reach_and_keeps_a_short_process():
+    # two 'vertebrae' along z (2 mm voxels), the upper one with a thin rod 'rib' (4 x 4 mm, 120 mm long) leaving
+    # its body along +x at the seed's level and a short 'transverse process' (16 mm) along -x
+    a = np.full((22, 20, 135), -100, np.int16)
+    a[2:10, 4:16, 60:70] = 400
+    a[10:12, 4:16, 60:70] = 50
+    a[12:20, 4:16, 60:70] = 400
+    a[15:17, 9:11, 70:130] = 400
+    a[15:17, 9:11, 52:60] = 400
+    img = array_to_image(a, spacing=(2.0, 2.0, 2.0))
+    seeds = [Sphere((129.0, 20.0, 12.0), 2.0, 1), Sphere((129.0, 20.0, 31.0), 2.0, 2)]  # seed at x index 64.5
+    for kw in (dict(body_reach=None), dict(body_reach=4.0, min_reach_mm=30.0)):
+        lab, rep = grow_from_seeds(img, seeds, return_report=True, **kw)
+        L = sitk.GetArrayFromImage(lab)
+        reach = rep.reach_by_label_mm.get(2, 100.0)
+        if kw["body_reach"] is not None:  # 4 x the disc's radius (its cut is a 20 x 24 mm rectangle)
+            assert 4.0 * 10.0 < reach < 4.0 * 15.7 and rep.reach_by_label_mm[1] == reach
+        else:
+            assert rep.reach_by_label_mm == {}
+        # the far background starts on the rib at the reach (mm along the bone from the seed) and meets the
+        # label halfway: the rib is the vertebra's up to half its reach from the seed, background beyond
+        tip = 64.5 + 0.5 * reach / 2.0
+        rib = L[15:17, 9:11, 70:130]
+        x = np.arange(70, 130)
+        assert (rib[..., x < tip - 2] == 2).all() and (rib[..., x > tip + 2] == 0).all(), (kw, reach)
+        assert (L[15:17, 9:11, 52:60] == 2).all()  # the short process stays
+        assert (L[12:20, 4:16, 60:70] == 2).all() and (L[2:10, 4:16, 60:70] == 1).all()
