@@ -48,7 +48,11 @@ How it works
    one step beyond each end of a chain of seeds (the next vertebra of a
    spine, extrapolated along the chain and snapped to the thickest bone
    there) and the bone more than ``reach_mm`` along the bone from every seed
-   are background seeds too, so an unseeded neighbour is not swallowed. A
+   are background seeds too, so an unseeded neighbour is not swallowed (with
+   ``body_reach`` and ``facet_cut``, each label's reach is a multiple of its
+   discs' radius, between ``min_reach_mm`` and ``reach_mm``, and the
+   competition runs again: a long bone leaving a vertebra, a rib, is its up to
+   about half its reach, where the background coming back along it meets it). A
    chain end whose next bone lies beyond the scan's border gets no such seed;
    there (with ``facet_cut``) the next disc's plane is extrapolated one disc
    spacing beyond the end's last disc (:func:`~ctkit.segment.intervertebral.end_planes`)
