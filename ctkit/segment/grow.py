@@ -426,7 +426,8 @@ def grow_from_seeds(
         body): the lower bound of 80 mm keeps every trial at or above its
         value at a fixed reach of 100 mm.
     min_reach_mm : float
-        Lower bound (mm) of the reach set by ``body_reach``.
+        Lower bound (mm) of the reach set by ``body_reach`` (``reach_mm``
+        wins when smaller: it is always the largest reach).
     progress : callable, optional
         ``progress(fraction, message)``; returning ``False`` stops with
         :class:`ctkit.errors.Cancelled`.
