@@ -34,7 +34,7 @@ import pyvista as pv
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ctkit import data, segment, surface  # noqa: E402
+from ctkit import data, surface  # noqa: E402
 from ctkit.errors import CTKitError  # noqa: E402
 from ctkit.solid import fit_nurbs, read_step, solid_report, write_step  # noqa: E402
 
@@ -114,6 +114,27 @@ def lumbar_l3() -> pv.PolyData:
     return Pipeline(ct, params=params).run(until="surface")["surface"]
 
 
+#: patch side on the skull (mm): about 15,000 patches over its 189,000 mm^2
+SKULL_PATCH_MM = 3.5
+
+
+def skull_parts() -> dict:
+    """The head CT's skull (label 2 of the shipped edit log) as ``ctkit demo --data cranium`` makes its
+    surface, one part per surface component, largest first (the skull, then loose bone pieces)."""
+    from ctkit.pipeline import DEMO_PARAMS, Pipeline
+
+    params = {k: dict(v) for k, v in DEMO_PARAMS["cranium"].items() if k != "solid"}
+    params["edit"] = {"log": str(data.edit_log_path("cranium_mandible"))}
+    params["surface"] = {**params.get("surface", {}), "label": 2}
+    surf = Pipeline(data.cranium_path(), params=params).run(until="surface")["surface"]
+    conn = surf.connectivity("all")
+    region = np.asarray(conn.cell_data["RegionId"])
+    pieces = [conn.extract_cells(region == r).extract_surface(algorithm="dataset_surface").triangulate().clean()
+              for r in np.unique(region)]
+    pieces.sort(key=lambda p: -p.n_cells)
+    return {("skull" if i == 0 else f"skull piece {i}"): p for i, p in enumerate(pieces)}
+
+
 def cases(skip_cranium: bool, skip_lumbar: bool = False) -> list[tuple[str, object, str]]:
     out = []
     ph = data.sphere()
@@ -134,13 +155,6 @@ def cases(skip_cranium: bool, skip_lumbar: bool = False) -> list[tuple[str, obje
                     "DEMO_PARAMS['lumbar'] (as ctkit demo)"))
     if not skip_cranium:
         vol = data.cranium()
-        bone = segment.keep_largest_component(segment.fill_holes(segment.threshold_hu(vol, lower=226, upper=3071)))
-        recipe = [("remove_small_components", {"min_volume_mm3": 1.0}),
-                  ("smooth_windowed_sinc", {"n_iter": 20, "pass_band": 0.1}),
-                  ("decimate", {"target_reduction": 0.8}),
-                  ("smooth_windowed_sinc", {"n_iter": 10, "pass_band": 0.1})]
-        adj = surface.adjust_surface(surface.marching_cubes(bone, label=1), recipe)
-        skull = adj.connectivity("largest").extract_surface(algorithm="dataset_surface").triangulate().clean()
         from ctkit.segment import EditLog
 
         mandible = EditLog.load(data.edit_log_path("cranium_mandible")).replay(vol)
@@ -152,9 +166,9 @@ def cases(skip_cranium: bool, skip_lumbar: bool = False) -> list[tuple[str, obje
         jaw = adj_m.connectivity("largest").extract_surface(algorithm="dataset_surface").triangulate().clean()
         out.append(("head CT mandible", jaw,
                     "data.cranium() + the shipped mandible edit log, adjust_surface defaults, largest component"))
-        out.append(("head CT skull", skull,
-                    "data.cranium() 226-3071 HU, largest component, windowed sinc 20 at 0.1, decimate 80 %, "
-                    "windowed sinc 10; its outer surface (largest component)"))
+        out.append(("head CT skull", (skull_parts(), {"patch_size_mm": SKULL_PATCH_MM, "tolerance_mm": 0.5}),
+                    f"label 2 (skull) of the shipped edit log, the surface stage with DEMO_PARAMS['cranium'] (as "
+                    f"ctkit demo --data cranium); one part per component; patch_size_mm={SKULL_PATCH_MM}, tolerance_mm=0.5"))
     return out
 
 
@@ -174,13 +188,14 @@ def main() -> None:
         for name, surf, how in cases(args.skip_cranium, args.skip_lumbar):
             if args.only and args.only not in name:
                 continue
+            surf, options = surf if isinstance(surf, tuple) else (surf, {})
             parts = surf if isinstance(surf, dict) else {"part1": surf}
             tris = sum(p.n_cells for p in parts.values())
             g = ", ".join(str(genus(p)) for p in parts.values())
             print(f"\n{name}: {how}\n  {tris:,} triangles, genus {g}", flush=True)
             t0 = time.perf_counter()
             try:
-                model = fit_nurbs(surf)
+                model = fit_nurbs(surf, **options)
             except CTKitError as exc:
                 t_fit = time.perf_counter() - t0
                 print(f"  refused after {t_fit:.1f} s: {exc}", flush=True)

@@ -37,8 +37,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError, MissingDependencyError
+from .decimate import collapse_edges
 
-__all__ = ["QuadLayout", "quad_layout", "quad_edges", "INSTALL_HINT"]
+__all__ = ["QuadLayout", "quad_layout", "quad_edges", "collapse_edges", "INSTALL_HINT"]
+
+#: weight of the quadric error against the squared edge length in the fallback layout's decimation
+#: (:func:`ctkit.solid.decimate.collapse_edges`): fine where the bone is thin or curved
+ERROR_WEIGHT = 1000.0
 
 INSTALL_HINT = "pip install ctkit-fe[cad]"
 
@@ -237,97 +242,28 @@ def split_triangles(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, 
     return pts, quads
 
 
-def collapse_edges(points: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
-    """Decimate a closed manifold triangle mesh to about ``n_faces`` triangles, keeping its topology.
+def split_layout(points: np.ndarray, faces: np.ndarray, *, n_quads: int, euler: int,
+                 keep: np.ndarray | None = None) -> QuadLayout:
+    """The fallback layout: the surface decimated to about ``n_quads / 3`` triangles, topology kept, split in quads.
 
-    Shortest edges first collapse to their midpoints, only when the link
-    condition holds (the two ends share exactly the two opposite vertices, so
-    no handle closes and no vertex pinches) and no remaining triangle around
-    them turns by more than 60 degrees (no fold-over on thin plates).
-    VTK's decimators do not keep the topology of thin plates.
+    ``keep`` (bool per surface vertex) marks where the surface's own
+    triangles stay (local refinement): they come on top of ``n_quads``.
     """
-    import heapq
-    import math
-
-    pts = [tuple(map(float, p)) for p in np.asarray(points, dtype=np.float64)]
-    tris = [list(map(int, t)) for t in faces]
-    alive = np.ones(len(tris), bool)
-    vf: list[set] = [set() for _ in range(len(pts))]
-    vv: list[set] = [set() for _ in range(len(pts))]
-    for i, (a, b, c) in enumerate(tris):
-        vf[a].add(i), vf[b].add(i), vf[c].add(i)
-        vv[a].update((b, c)), vv[b].update((a, c)), vv[c].update((a, b))
-
-    def normal(p0, p1, p2):
-        ux, uy, uz = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
-        wx, wy, wz = p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]
-        n = (uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx)
-        s = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) or 1e-300
-        return n[0] / s, n[1] / s, n[2] / s
-
-    heap = [(math.dist(pts[a], pts[b]), a, b) for a in range(len(pts)) for b in vv[a] if a < b]
-    heapq.heapify(heap)
-    n_alive = len(tris)
-    while heap and n_alive > n_faces:
-        length, a, b = heapq.heappop(heap)
-        if b not in vv[a] or math.dist(pts[a], pts[b]) != length:
-            continue  # gone, or stale (an end moved)
-        shared = vf[a] & vf[b]
-        if len(shared) != 2:
-            continue
-        opposite = {u for f in shared for u in tris[f]} - {a, b}
-        if vv[a] & vv[b] != opposite or len(vv[a] | vv[b]) <= 4:
-            continue
-        pa, pb = pts[a], pts[b]
-        m = ((pa[0] + pb[0]) / 2, (pa[1] + pb[1]) / 2, (pa[2] + pb[2]) / 2)
-        ok = True
-        for f in (vf[a] | vf[b]) - shared:
-            t = tris[f]
-            old = normal(*(pts[v] for v in t))
-            new = normal(*(m if v in (a, b) else pts[v] for v in t))
-            if old[0] * new[0] + old[1] * new[1] + old[2] * new[2] < 0.5:
-                ok = False
-                break
-        if not ok:
-            continue
-        pts[a] = m
-        for f in shared:
-            alive[f] = False
-            for v in tris[f]:
-                vf[v].discard(f)
-        for f in vf[b]:
-            tris[f] = [a if v == b else v for v in tris[f]]
-            vf[a].add(f)
-        vf[b] = set()
-        for u in vv[b]:
-            vv[u].discard(b)
-            if u != a:
-                vv[u].add(a)
-                vv[a].add(u)
-        vv[a].discard(b)
-        vv[b] = set()
-        n_alive -= 2
-        for u in vv[a]:
-            heapq.heappush(heap, (math.dist(pts[a], pts[u]), min(a, u), max(a, u)))
-    kept = np.asarray([tris[i] for i in np.flatnonzero(alive)], dtype=np.int64)
-    used, inv = np.unique(kept, return_inverse=True)
-    return np.asarray(pts, dtype=np.float64)[used], inv.reshape(-1, 3)
-
-
-def split_layout(points: np.ndarray, faces: np.ndarray, *, n_quads: int, euler: int) -> QuadLayout:
-    """The fallback layout: the surface decimated to about ``n_quads / 3`` triangles, topology kept, split in quads."""
     want = max(n_quads // 3, 4)
+    n_keep = 0 if keep is None else int(np.count_nonzero(keep))
     if want < len(faces):
-        dp, df = collapse_edges(points, faces, want)
+        dp, df = collapse_edges(points, faces, want + 2 * n_keep, error_weight=ERROR_WEIGHT, keep=keep)
         if not triangle_problems(dp, df, euler):
             qp, quads = split_triangles(dp, df)
-            return QuadLayout(qp, quads, want, 1, method=f"split triangles ({len(df)} after edge collapses)")
+            how = f"split triangles ({len(df)} after edge collapses" + (
+                f", the surface's own kept around {n_keep} vertices)" if n_keep else ")")
+            return QuadLayout(qp, quads, want, 1, method=how)
     qp, quads = split_triangles(points, faces)
     return QuadLayout(qp, quads, want, 1, method="split triangles (the whole surface)")
 
 
 def quad_layout(points: np.ndarray, faces: np.ndarray, *, n_quads: int, max_attempts: int = 4,
-                instant_meshes: bool = True) -> QuadLayout:
+                instant_meshes: bool = True, keep: np.ndarray | None = None) -> QuadLayout:
     """A closed quad layout of about ``n_quads`` quads on a closed triangle surface.
 
     Parameters
@@ -343,6 +279,9 @@ def quad_layout(points: np.ndarray, faces: np.ndarray, *, n_quads: int, max_atte
     instant_meshes : bool
         ``False``: the split-triangle layout straight away (a finer layout of a
         surface Instant Meshes already failed on).
+    keep : numpy.ndarray of bool, optional
+        Vertices of the surface the split-triangle layout keeps with their
+        own triangles (:func:`split_layout`).
 
     Returns
     -------
@@ -373,7 +312,7 @@ def quad_layout(points: np.ndarray, faces: np.ndarray, *, n_quads: int, max_atte
                     quads = quads[:, ::-1].copy()
                 return QuadLayout(qp, np.ascontiguousarray(quads, dtype=np.int64), target, attempt)
         target = int(np.ceil(target * 1.4))
-    layout = split_layout(points, faces, n_quads=n_quads, euler=euler)
+    layout = split_layout(points, faces, n_quads=n_quads, euler=euler, keep=keep)
     if layout_problems(layout.points, layout.quads, euler):  # cannot happen on a closed manifold input
         raise InputError(
             f"no closed quad patch layout of this surface: Instant Meshes failed {max_attempts} times (last: "

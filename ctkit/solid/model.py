@@ -17,7 +17,7 @@ from . import occ as _occ
 from .layout import quad_layout
 from .patches import fit_patches
 
-__all__ = ["SolidModel", "FitCancelled", "fit_nurbs", "named_surfaces", "drop_collapsed"]
+__all__ = ["SolidModel", "FitCancelled", "fit_nurbs", "named_surfaces", "drop_collapsed", "missed_vertices"]
 
 
 @dataclass
@@ -190,6 +190,39 @@ def drop_collapsed(tri: pv.PolyData) -> tuple[pv.PolyData, int]:
     return pv.PolyData.from_regular_faces(pts[used], inv.reshape(-1, 3)), dropped
 
 
+#: a split-triangle layout is refined locally (where it missed) when at most this share of its patches
+#: missed the tolerance, else everywhere
+LOCAL_REFINEMENT_SHARE = 0.2
+
+
+def missed_vertices(fit, points: np.ndarray, *, tol: float, radius_mm: float, budget: int,
+                    keep: np.ndarray | None = None) -> np.ndarray | None:
+    """Surface vertices (bool mask) within ``radius_mm`` of where the fit missed the surface by more than ``tol``.
+
+    The worst places come first; places are added while the mask (with the
+    earlier ``keep``) holds at most ``budget`` more vertices. ``None`` when
+    no new vertex would be kept.
+    """
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points)
+    dev_s, dev_v = fit.sample_deviation_mm, fit.surface_deviation_mm
+    bad_s = np.flatnonzero(dev_s > tol)
+    _, near = tree.query(fit.sample_points[bad_s]) if len(bad_s) else (None, np.zeros(0, np.int64))
+    where = np.r_[np.flatnonzero(dev_v > tol), np.asarray(near, dtype=np.int64)]
+    dev = np.r_[dev_v[dev_v > tol], dev_s[bad_s]]
+    mask = np.zeros(len(points), bool) if keep is None else keep.copy()
+    start = int(mask.sum())
+    for i in np.argsort(-dev):
+        v = where[i]
+        if mask[v]:  # already kept, with its neighbourhood
+            continue
+        mask[tree.query_ball_point(points[v], radius_mm)] = True
+        if mask.sum() - start > budget:
+            break
+    return mask if mask.sum() > start else None
+
+
 def _median_edge(points: np.ndarray, faces: np.ndarray) -> float:
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     return float(np.median(np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)))
@@ -322,12 +355,13 @@ def fit_nurbs(
             size = patch_size_mm if patch_size_mm is not None else 3.0 * _median_edge(points, faces)
             want = max(int(round(area / size**2)), 6)
         attempts = []
+        keep = None
         for refinement in range(max_refinements + 1):
             base = lo  # a refinement starts the part's share of the progress again
             t0 = time.perf_counter()
             report(base + 0.05 * (hi - lo), f"{name}: quad patch layout (about {want} patches)")
             layout = quad_layout(points, faces, n_quads=want, instant_meshes=not attempts or
-                                 attempts[-1]["layout_method"] == "instant meshes")
+                                 attempts[-1]["layout_method"] == "instant meshes", keep=keep)
             t1 = time.perf_counter()
 
             def sub(frac, message, _b=base):
@@ -353,10 +387,21 @@ def fit_nurbs(
             })
             if fit.deviation_max_mm <= tol or refinement == max_refinements:
                 break
-            # patches 1.3x smaller, or as many more as the deviation is over the tolerance (the error of
-            # the irregular split-triangle patches falls about as fast as their area), at most 4x as many
-            factor = 1.3**2 if layout.method == "instant meshes" else min(max(fit.deviation_max_mm / tol, 1.3**2), 4.0)
-            want = int(math.ceil(layout.n_quads * factor))
+            off_share = float(np.mean(fit.patch_max_mm > tol)) if fit.patch_max_mm is not None else 1.0
+            grown = None
+            if layout.method != "instant meshes" and off_share <= LOCAL_REFINEMENT_SHARE:
+                # split triangles missing in a few places (a process's tip, a crest): the surface's own
+                # triangles kept there, the rest as it was
+                grown = missed_vertices(fit, points, tol=tol, radius_mm=math.sqrt(area / layout.n_quads),
+                                        budget=max(want // 15, 50), keep=keep)
+            if grown is not None:
+                keep = grown
+            else:
+                # patches 1.3x smaller, or as many more as the deviation is over the tolerance (the error of
+                # the irregular split-triangle patches falls about as fast as their area), at most 4x as many
+                factor = 1.3**2 if layout.method == "instant meshes" else \
+                    min(max(fit.deviation_max_mm / tol, 1.3**2), 4.0)
+                want = int(math.ceil(layout.n_quads * factor))
         report(lo + 0.8 * (hi - lo), f"{name}: sewing {layout.n_quads} patches")
         t3 = time.perf_counter()
         scale = float(np.ptp(points, axis=0).max())

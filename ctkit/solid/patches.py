@@ -30,6 +30,8 @@ import pyvista as pv
 import scipy.sparse as sp
 import scipy.sparse.linalg as spl
 
+from .closest import TriangleLocator
+
 __all__ = ["acc_operator", "tangent_plane_operator", "bezier_basis", "grid_triangles", "PatchFit", "fit_patches"]
 
 # local (i, j) positions of a patch's 4x4 control points; index = j * 4 + i, u along i (corner 0 -> 1),
@@ -167,6 +169,11 @@ class PatchFit:
     patch_max_mm: np.ndarray | None = None
     #: where the largest deviation is (mm)
     worst_point: np.ndarray | None = None
+    #: per vertex of the dense surface, its distance (mm) to the patches after the last round
+    surface_deviation_mm: np.ndarray | None = None
+    #: per patch sample (n_quads * samples**2, 3 and n), its position and distance to the surface (mm)
+    sample_points: np.ndarray | None = None
+    sample_deviation_mm: np.ndarray | None = None
 
     @property
     def deviation_max_mm(self) -> float:
@@ -291,14 +298,16 @@ def fit_patches(
     tri_all = (grid_triangles(k_t)[None] + (np.arange(nq) * k_t * k_t)[:, None, None]).reshape(-1, 3)
     E_t = bezier_basis(gu, gv)
 
+    dense_locator = TriangleLocator(dense, np.asarray(surface.regular_faces, dtype=np.int64))
+
     def measure(C):
         ctrl = (M @ C).reshape(nq, 16, 3)
         S = np.einsum("sk,qkc->qsc", E_s, ctrl).reshape(-1, 3)
-        cid, P = surface.find_closest_cell(S, return_closest_point=True)
-        tess = pv.PolyData.from_regular_faces(np.einsum("sk,qkc->qsc", E_t, ctrl).reshape(-1, 3), tri_all)
-        tid, Q = tess.find_closest_cell(dense, return_closest_point=True)
+        cid, P = dense_locator.locate(S)
+        tess_pts = np.einsum("sk,qkc->qsc", E_t, ctrl).reshape(-1, 3)
+        tid, Q = TriangleLocator(tess_pts, tri_all).locate(dense)
         corners = tri_all[tid]
-        p = np.asarray(tess.points)
+        p = tess_pts
         a0, a1, a2 = p[corners[:, 0]], p[corners[:, 1]], p[corners[:, 2]]
         e0, e1, e2 = a1 - a0, a2 - a0, Q - a0
         d00, d01, d11 = (e0 * e0).sum(1), (e0 * e1).sum(1), (e1 * e1).sum(1)
@@ -335,4 +344,5 @@ def fit_patches(
     np.maximum.at(per, pq, dback)
     worst = S[int(dto.argmax())] if dto.max() >= dback.max() else dense[int(dback.argmax())]
     return PatchFit(control=(M @ C).reshape(nq, 4, 4, 3), vertices=C, rounds=rounds, patch_max_mm=per,
-                    worst_point=np.asarray(worst, dtype=np.float64))
+                    worst_point=np.asarray(worst, dtype=np.float64), surface_deviation_mm=dback,
+                    sample_points=S, sample_deviation_mm=dto)
