@@ -106,6 +106,10 @@ PARAMS: dict[str, dict[str, Param]] = {
         "joint_weight": Param(4.0, "float", "grow: cost of crossing a joint space (0: none)", lo=0),
         "reach_mm": Param(100.0, "float", "grow: bone farther than this from every seed is background, mm", lo=0,
                           lo_open=True),
+        "body_reach": Param(4.5, "float", "grow: each vertebra's reach as a multiple of its discs' radius, kept "
+                            "between min_reach_mm and reach_mm (a large value: reach_mm for every label)", lo=0,
+                            lo_open=True),
+        "min_reach_mm": Param(80.0, "float", "grow: the least reach body_reach may give, mm", lo=0),
         "smoothness": Param(50.0, "float", "snake: width of the intensity transition, HU", lo=0, lo_open=True),
         "curvature_weight": Param(0.2, "float", "snake: curvature weight", lo=0),
         "propagation_weight": Param(1.0, "float", "snake: propagation weight", lo=0),

@@ -59,7 +59,8 @@ def _step_segment(ctx, state, p, progress):
         seeds = [segment.Sphere(tuple(s[:3]), s[3], int(s[4]) if len(s) > 4 else 1) for s in p["seeds"]]
         labels, rep = segment.grow_from_seeds(
             volume, seeds, lower_hu=p["lower_hu"], fill_hu=p["fill_hu"], joint_weight=p["joint_weight"],
-            reach_mm=p["reach_mm"], return_report=True,
+            reach_mm=p["reach_mm"], body_reach=p["body_reach"], min_reach_mm=p["min_reach_mm"],
+            return_report=True,
             progress=lambda f, m: progress(min(0.99, f), f"grow: {m}"),
         )
         info = _label_info(labels)
