@@ -19,6 +19,7 @@ import pyvista as pv
 import tempfile
 import warnings
 from widgets._base.scene import Scene
+from ctkit.vtkjs import vtkjs_document
 
 
 def pyvista_export(mesh, style, window_size=(640, 400)):
@@ -98,4 +99,50 @@ if shutil.which("chromium"):
                    timeout=60_000, polling=20)
                 drawn = time.perf_counter() - t
             print(f"{label}: browser, HTML set -> scene synchronized in the iframe {drawn:.2f} s")
+        b.close()
+
+# -- where a frame's time goes in software WebGL (the same documents, one variable changed at a time) -------------
+FRAME_JS = """async (n) => {
+  const rw = window.global.renderWindow, ren = rw.getRenderers().find((r) => r.getViewProps().length);
+  const cam = ren.getActiveCamera(), gl = rw.getViews()[0].getContext(), px = new Uint8Array(4);
+  const frame = () => { const t = performance.now(); cam.azimuth(3); ren.resetCameraClippingRange(); rw.render();
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px); return performance.now() - t; };  // drawn and finished
+  const med = (f) => { const x = []; for (let i = 0; i < n; i++) x.push(f()); x.sort((a, b) => a - b); return x[n >> 1]; };
+  const js = () => { const t = performance.now(); cam.azimuth(3); rw.render(); return performance.now() - t; };
+  frame();
+  const out = {frame: med(frame), js: med(js)};
+  const keep = ren.getLights().filter((l) => l.getLightType() === "HeadLight");
+  ren.removeAllLights(); keep.forEach((l) => { l.setIntensity(1.0); ren.addLight(l); }); frame();
+  out.one_light = med(frame);
+  return out;
+}"""
+MSAA = ('powerPreference:"high-performance",antialias:!1})', 'powerPreference:"high-performance"})')
+
+if shutil.which("chromium"):
+    docs = []
+    for res in (30, 100, 200):
+        ball = pv.Sphere(radius=20.0, theta_resolution=res, phi_resolution=res)
+        ball.cell_data["half"] = (ball.cell_centers().points[:, 0] > 5.0).astype(float)
+        sc = Scene(window_size=(480, 360), max_triangles=None,
+                   styles={"b": {"scalars": "half", "cmap": "coolwarm", "show_scalar_bar": False}})
+        sc.update({"b": ball})
+        docs.append((ball.n_cells, vtkjs_document(sc.plotter.render_window, max_triangles=None,
+                                                  interactive_triangles=None)))
+        sc.close()
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=shutil.which("chromium"), headless=True, args=ARGS)
+        print(f"\nms per frame (render + finish, median of 9; load average {os.getloadavg()[0]:.1f}); "
+              "the documents draw without multisampling (MSAA: WebGL's default):")
+        for n, doc in docs:
+            row = {}
+            for label, size, msaa in (("480x360", (480, 360), False), ("480x360 MSAA", (480, 360), True),
+                                      ("240x180", (240, 180), False), ("960x720", (960, 720), False)):
+                pg = b.new_page(viewport={"width": size[0], "height": size[1]})
+                pg.set_content(doc.replace(*MSAA) if msaa else doc)
+                pg.wait_for_function("() => document.body.dataset.ctkitFullMs", timeout=60_000)
+                row[label] = pg.evaluate(FRAME_JS, 9)
+                pg.close()
+            print(f"{n:>7,} triangles: " + ", ".join(f"{k} {v['frame']:.0f}" for k, v in row.items())
+                  + f"; 480x360 with one light (not five) {row['480x360']['one_light']:.0f}"
+                  + f"; the JavaScript render() call {row['480x360']['js']:.1f}")
         b.close()

@@ -21,18 +21,24 @@ after the export: the picture and every computation keep full resolution.
 :class:`DisplayCopies` keeps the copies between exports (a mesh that did not
 change is not decimated again) and says how many triangles the view shows.
 
-What a frame costs there (headless Chromium, SwiftShader, 480 x 360; see
-``benchmarks/bench_rotate.py``): the viewer's JavaScript is negligible (a
-``render()`` call takes 0.2-0.7 ms; nothing is uploaded again per frame); the
-time goes to rasterizing, where 4x multisampling (WebGL's default
-antialiasing) costs 2-6 times the frame, then the triangles, then the pixels.
-So the document
+What a frame costs there (headless Chromium, SwiftShader, 2 cores shared,
+load average 7-9; ``benchmarks/bench_rotate.py`` prints these; ms per frame
+drawn and finished, 1.7k / 20k / 79k triangles): 95 / 167 / 184 at 480 x 360;
+213 / 203 / 773 with 4x multisampling (WebGL's default antialiasing); 57 /
+106 / 187 at 240 x 180 and 288 / 282 / 844 at 960 x 720; 31 / 102 / 140 with
+one light instead of pyvista's five. The viewer's JavaScript is negligible (a
+``render()`` call takes 0.3-0.9 ms: nothing is uploaded again per frame);
+the time goes to rasterizing and shading, in proportion to the pixels, the
+samples per pixel, the lights and the triangles. Float64 points and data
+arrays are sent as float32 (what WebGL draws anyway). So the document
 
 * asks for a WebGL context without multisampling;
 * carries, for scenes of more than ``interactive_triangles``
   (:data:`INTERACTIVE_TRIANGLES`) triangles, a second, coarser copy of the big
   meshes (hidden), which the page shows instead of the full copy while the
-  mouse turns or zooms the view and puts back when it is released;
+  mouse turns or zooms the view and puts back when it is released; meanwhile
+  it also draws at :data:`INTERACTIVE_SCALE` (half) the width and height, the
+  canvas scaled up by the browser;
 * draws that coarse copy first when it loads, then the full one, whose arrays
   are packed apart (raw deflate, read by the browser's ``DecompressionStream``)
   and decoded only after that first frame.
@@ -259,6 +265,35 @@ def _surface(mesh):
     return mesh
 
 
+def _float32(mesh):
+    """``mesh``, or a shallow copy whose float64 points and data arrays are float32 (what WebGL draws anyway).
+
+    Halves those arrays in the document. Active normals, texture coordinates
+    and vectors are left as they are.
+    """
+    import numpy as np
+
+    wide = lambda a: isinstance(a, np.ndarray) and a.dtype == np.float64  # noqa: E731
+    attrs = {}
+    for where in ("point_data", "cell_data"):
+        data = getattr(mesh, where)
+        special = {data.active_normals_name, data.active_texture_coordinates_name, data.active_vectors_name} - {None}
+        attrs[where] = [k for k in data.keys() if k not in special and wide(data[k])]
+    if not wide(mesh.points) and not any(attrs.values()):
+        return mesh
+    out = mesh.copy(deep=False)
+    if wide(mesh.points):
+        out.points = mesh.points.astype(np.float32)
+    for where, names in attrs.items():
+        src, dst = getattr(mesh, where), getattr(out, where)
+        active = src.active_scalars_name
+        for k in names:
+            dst[k] = src[k].astype(np.float32)
+        if active is not None:
+            dst.active_scalars_name = active
+    return out
+
+
 def display_copy(mesh, *, max_triangles: int = DISPLAY_TRIANGLES):
     """A copy of ``mesh`` to show in a browser: its triangulated surface, decimated to ``max_triangles`` at most.
 
@@ -437,7 +472,7 @@ class DisplayCopies:
             mesh = m.GetInputDataObject(0, 0)
             entry = self._cache.get(id(mesh))
             if entry is None or entry[0] != mesh.GetMTime() or entry[3] is not mesh:
-                entry = (mesh.GetMTime(), _surface(mesh), {}, mesh)
+                entry = (mesh.GetMTime(), _float32(_surface(mesh)), {}, mesh)
             self._cache[id(mesh)] = entry
             keep[id(mesh)] = entry
             entries[m] = entry
