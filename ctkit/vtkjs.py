@@ -438,7 +438,12 @@ class DisplayCopies:
             for j in range(props.GetNumberOfItems()):
                 actor = props.GetItemAsObject(j)
                 mapper = actor.GetMapper() if hasattr(actor, "GetMapper") else None
-                if actor.GetVisibility() and mapper is not None and mapper.GetInputDataObject(0, 0) is not None:
+                if not actor.GetVisibility() or mapper is None:
+                    continue
+                source = mapper.GetInputAlgorithm() if mapper.GetNumberOfInputConnections(0) else None
+                if source is not None:
+                    source.Update()  # a pipeline's output (pyvista's scalars filter) as it would be drawn
+                if mapper.GetInputDataObject(0, 0) is not None:
                     yield renderer, actor, mapper
 
     @staticmethod
@@ -491,7 +496,8 @@ class DisplayCopies:
             mesh = entries[m][3]
             copy = shown_copies[m]
             if copy is not mesh:
-                originals.append((m, mesh))
+                # the producer too: the connection does not keep it alive once the mapper is given the copy
+                originals.append((m, m.GetInputConnection(0, 0), m.GetInputAlgorithm()))
                 m.SetInputData(copy)
             if small[m] < shown[m]:
                 lo = self._copy((None, copy, entries[m][2].setdefault(("coarse", shown[m]), {}), None), small[m])
@@ -514,8 +520,8 @@ class DisplayCopies:
             for renderer, ca in added:
                 renderer.RemoveActor(ca)
             self.pairs = []
-            for m, mesh in originals:
-                m.SetInputData(mesh)
+            for m, connection, _producer in originals:
+                m.SetInputConnection(connection)  # the mesh or pipeline it was given
 
 
 def vtkjs_document(render_window, *, key: str = "", title: str = "3-D view",

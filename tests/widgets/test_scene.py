@@ -333,13 +333,16 @@ def test_display_copy_keeps_within_budget_and_checks_it():
 
 
 def test_big_scene_carries_a_hidden_coarse_copy_to_turn():
+    from ctkit.render import prefer_egl
     from ctkit.vtkjs import DisplayCopies
 
+    prefer_egl()
     big = pyvista.Sphere(radius=10.0, theta_resolution=120, phi_resolution=120)  # 28k triangles
+    big.cell_data["E"] = np.linspace(1.0, 2.0, big.n_cells)  # float64
     marker = ball(res=8)
     pl = pyvista.Plotter(off_screen=True, window_size=(80, 60))
     try:
-        a_big = pl.add_mesh(big)
+        a_big = pl.add_mesh(big, scalars="E")
         pl.add_mesh(marker, color="red")
         pl.render()
         copies = DisplayCopies(max_triangles=20_000, interactive_triangles=4_000)
@@ -359,10 +362,14 @@ def test_big_scene_carries_a_hidden_coarse_copy_to_turn():
         packed = re.search(r'<script type="application/octet-stream" id="ctkit-later">([^<]+)</script>', doc)
         later = json.loads(zlib.decompress(base64.b64decode(packed.group(1)), -15))
         assert deferred and set(later) == deferred and all(later.values())
+        types = {e["type"] for e in idx["hashes"].values()}
+        assert "Float32Array" in types and "Float64Array" not in types  # E and the points sent as float32
+        assert big.cell_data["E"].dtype == np.float64  # the scene's own mesh untouched
         full_actor = next(a for a in actors if a["id"] == lod[0][0])
         assert deferred == {h for h in deferred if h in json.dumps(full_actor)}  # the full copy's own arrays only
         assert pl.renderer.GetActors().GetNumberOfItems() == 2  # the coarse actor was only lent to the export
-        assert a_big.mapper.GetInput() is big or a_big.mapper.GetInput().n_cells == big.n_cells
+        source = a_big.mapper.GetInputAlgorithm()  # pyvista's scalars filter, fed the mesh, as before the export
+        assert source is not None and source.GetInputDataObject(0, 0) is big
         whole = vtkjs_document(pl.render_window, max_triangles=None, interactive_triangles=None)
         assert "LOD = []" in whole
     finally:
