@@ -68,7 +68,7 @@ import zlib
 
 from .errors import MissingDependencyError
 
-__all__ = ["DISPLAY_TRIANGLES", "INTERACTIVE_TRIANGLES", "DisplayCopies", "bare_argv", "display_copy",
+__all__ = ["DISPLAY_TRIANGLES", "INTERACTIVE_SCALE", "INTERACTIVE_TRIANGLES", "DisplayCopies", "bare_argv", "display_copy",
            "require_vtkjs", "vtkjs_document"]
 
 #: Triangles an offline vtk.js document shows at most, at rest.

@@ -82,13 +82,15 @@ coarse copy (at most 10k triangles, exported with the scene) at half the
 pixels, the full copy again on release; it draws that coarse copy first
 (see :mod:`ctkit.vtkjs` for what a frame costs). In JupyterLab with headless
 Chromium's software WebGL (SwiftShader, 480 x 360 view, 2 cores shared by
-other jobs, load average 8-11; ``tests/widgets/test_browser_rotate.py``
-prints these): a 6.4k-triangle surface draws 1.9 s after the toggle (1.1 s
-of it in the frame) and turns at about 80 ms per frame (170 ms with
-multisampling and whole frames); a 179k-triangle sphere shown as an
-81k-triangle copy (9.8k while turning) draws its coarse copy 5.0 s after the
-toggle (1.3 s decimating, 0.3 s export, 2.6 s in the frame), the full one
-0.9 s later, and turns at about 110 ms per frame (1 s before). The export
+other jobs, load average 10-14; ``tests/widgets/test_browser_rotate.py``
+prints these; the code before these measures in the same runs in brackets):
+a 6.4k-triangle surface draws its first frame 1.5-2.9 s after the toggle
+(seen in a screenshot 2.6-4.6 s after, against 4.2-4.6 s) and turns at
+52-83 ms per frame (270-300 ms); a 179k-triangle sphere shown as an
+81k-triangle copy (9.8k while turning) draws its coarse copy 2.8-4.3 s after
+the toggle (about 1 s of it decimating and exporting), the full one 0.9-1.7 s
+later (seen 4.8-8.3 s after, against 6.7-8.4 s), and turns at 63-68 ms per
+frame (1.0-1.7 s). At load average 5-6: 1.1 s and 27 ms, 2.7 s and 46 ms. The export
 reads VTK objects, so it runs on the main thread like a render, through a
 :class:`MainThreadRunner` of its own. Exporting on every change would add
 ~0.1 s of main-thread time to each ~0.13 s frame at 100k triangles, and
