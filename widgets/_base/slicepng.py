@@ -1,7 +1,7 @@
 """The slice viewer's static picture: its views as the browser draws them, drawn with PIL.
 
 :meth:`~widgets._base.slices.SliceViewer.png` uses it for exported
-notebooks, reports and the widgets' "picture" toggle: the same layout
+notebooks, reports and the widgets' static pictures: the same layout
 (:func:`~widgets._base.viewgeom.pane_rects`), limits and overlays as
 ``slices.js`` draws in the browser.
 """
