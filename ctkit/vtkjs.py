@@ -152,9 +152,10 @@ _VIEW_JS = """<script>
       if (full && !turning() && !body.ctkitFullMs && shown()) body.ctkitFullMs = now();
     });
     const turning = () => body.ctkitDetail === "interactive";
+    let waited = 0;
     (function first() {  // draw as soon as the first arrays are in (the full copies' may come later)
       if (body.ctkitDrawnMs) return;
-      if (shown()) rw.render(); else setTimeout(first, 10);
+      if (shown()) rw.render(); else if (++waited < 3000) setTimeout(first, 10);  // 30 s at most: an empty scene
     })();
     it.onStartAnimation(() => detail(true));
     it.onEndAnimation(() => detail(false));  // the interactor draws once more after this
