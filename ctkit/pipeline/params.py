@@ -201,8 +201,8 @@ DEMO_PARAMS: dict[str, dict[str, dict]] = {
     # L3 of the real lumbar CT (ctkit.data.lumbar_ct), grown from one click per vertebral body L5-T12
     # and one on the aorta (ctkit.data.lumbar_seeds), cut from L2 and L4 at the discs and facet joints
     # the solid (when the [cad] extra is installed): one layout, no refinement; on L3 4,000 patches give
-    # 0.03 mm mean and 0.48 mm largest deviation, +0.2 % volume, in about 20 s (2,400 patches miss two thin
-    # processes by 1.2 mm, beyond fit_nurbs' max_deviation_mm, and are refused); the head CT's mandible
+    # 0.03 mm mean and 0.36 mm largest deviation, +0.2 % volume, in about 15 s (2,400 patches: 0.04 mm mean,
+    # 0.44 mm largest, 9 s; before the quadric layout they missed two thin processes by 1.2 mm); the head CT's mandible
     # comes in several pieces, which no single solid bounds: refused, and the run goes on
     "lumbar": {"segment": {"method": "grow"}, "surface": {"label": 3, "sigma_mm": 1.5, "target_reduction": 0.5},
                "solid": {"n_patches": 4000, "max_refinements": 0, "tolerance_mm": 0.5},

@@ -330,7 +330,7 @@ def fit_patches(
         H = sp.bsr_matrix((Hf + w_back * Hb, np.arange(nq), np.arange(nq + 1)), shape=(nq * 48, nq * 48)).tocsr()
         N = (M3.T @ (H @ M3) + LtL3).tocsr()
         rhs = M3.T @ (gf + w_back * gb).ravel()
-        x, _ = spl.cg(N, rhs, x0=C.ravel(), rtol=1e-9, maxiter=5000, M=sp.diags(1.0 / N.diagonal()))
+        x, _ = spl.cg(N, rhs, x0=C.ravel(), rtol=1e-6, maxiter=5000, M=sp.diags(1.0 / N.diagonal()))
         C = x.reshape(nv, 3)
         S, P, cid, pq, quv, Q = measure(C)
         dto = np.linalg.norm(S - P, axis=1)
