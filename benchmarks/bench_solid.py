@@ -181,14 +181,16 @@ def cases(skip_cranium: bool, skip_lumbar: bool = False, only: str | None = None
         jaw = adj_m.connectivity("largest").extract_surface(algorithm="dataset_surface").triangulate().clean()
         yield ("head CT mandible", jaw,
                "data.cranium() + the shipped mandible edit log, adjust_surface defaults, largest component")
-    if wanted("head CT skull"):
+    if wanted("head CT skull") or wanted("head CT skull pieces"):
         pieces = skull_parts()
         skull = pieces.pop("skull")
+    if wanted("head CT skull"):
         yield ("head CT skull", ({"skull": skull}, {"patch_size_mm": SKULL_PATCH_MM, "tolerance_mm": 0.5}),
                f"label 2 (skull) of the shipped edit log, the surface stage with DEMO_PARAMS['cranium'] (as ctkit "
                f"demo --data cranium), its largest component; patch_size_mm={SKULL_PATCH_MM}, tolerance_mm=0.5")
         # pieces of 0-230 triangles: the smooth patches bulge past a convex blob's flat facets, +1-6 %
         # of a few mm^3 (a flat 0.0 mm^3 one: any), so their volume is not held to max_volume_error
+    if wanted("head CT skull pieces"):
         yield ("head CT skull pieces", (pieces, {"patch_size_mm": 1.0, "max_volume_error": None}),
                f"the other {len(pieces)} components of that surface (loose bone pieces, "
                f"{sum(abs(p.volume) for p in pieces.values()):.0f} mm^3), one part each, patch_size_mm=1, "

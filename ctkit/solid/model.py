@@ -255,9 +255,13 @@ def fit_nurbs(
 
     Where Instant Meshes cannot lay quads (plates thinner than a patch, slits
     narrower than one: a vertebra of a 3 mm CT), the layout is the surface
-    decimated with its topology kept, each triangle split into three quads
+    decimated with its topology kept (quadric error first, so it stays fine
+    where the bone is thin or curved), each triangle split into three quads
     (``record[part]["layout_method"]`` says which, ``"layout_problems"``
-    why). A surface component collapsed to a point (decimation pinches such
+    why). When the fit of such a layout misses in a few places (at most a
+    fifth of its patches over ``tolerance_mm``), a refinement keeps the
+    surface's own triangles around those places instead of making every
+    patch smaller (:func:`missed_vertices`). A surface component collapsed to a point (decimation pinches such
     bubbles off) bounds nothing and is left out (``"dropped_components"``).
 
     Parameters

@@ -70,3 +70,22 @@ def test_a_plate_thinner_than_its_patches_fits(plate):
     assert rep.is_valid and rep.is_closed
     assert abs(rep.volume_error) < 0.01
     assert rep.deviation["max_mm_both"] < 0.3
+
+
+def test_local_refinement_keeps_the_surface_around_the_misses_worst_first():
+    from types import SimpleNamespace
+
+    from ctkit.solid.model import missed_vertices
+
+    grid = np.stack(np.meshgrid(np.arange(20.0), np.arange(20.0), [0.0], indexing="ij"), -1).reshape(-1, 3)
+    dev_v = np.zeros(len(grid))
+    dev_v[0] = 2.0  # the worst miss, at a corner
+    fit = SimpleNamespace(surface_deviation_mm=dev_v, sample_points=np.array([[10.0, 10.0, 0.3]]),
+                          sample_deviation_mm=np.array([0.6]))
+    both = missed_vertices(fit, grid, tol=0.5, radius_mm=1.5, budget=100)
+    near = lambda p: np.linalg.norm(grid - p, axis=1) <= 1.5  # noqa: E731
+    assert (both == (near(grid[0]) | near(grid[10 * 20 + 10]))).all()
+    first = missed_vertices(fit, grid, tol=0.5, radius_mm=1.5, budget=3)  # the budget reached after the worst
+    assert (first == near(grid[0])).all()
+    assert missed_vertices(fit, grid, tol=0.5, radius_mm=1.5, budget=100, keep=both) is None
+    assert missed_vertices(fit, grid, tol=5.0, radius_mm=1.5, budget=100) is None
