@@ -61,7 +61,8 @@ def _demo_source(which: str, say):
         say("loading the sample head CT (Debian package invesalius-examples)")
         path = data.cranium_path()
         params.setdefault("edit", {})["log"] = str(data.edit_log_path("cranium_mandible"))
-        return path, params, "cranium (InVesalius sample head CT), mandible from the shipped edit log"
+        return path, params, ("cranium (InVesalius sample head CT): the skull, label 2 of the shipped edit log, "
+                              "compressed from side to side between plates on the parietals")
     say("generating the vertebra phantom at the paper's C-spine acquisition (512x512x157)")
     ph = data.vertebra(acquisition="cspine")
     return ph.image, params, "vertebra phantom, 0.375 x 0.375 x 1.25 mm"
@@ -344,7 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="ctkit-demo", help="output folder (default: ./ctkit-demo)")
     demo.add_argument("--data", choices=("lumbar", "cranium", "phantom"), default="lumbar",
                       help="the real lumbar CT (default; L3 grown from one click per vertebra), the real head CT "
-                           "(mandible from the shipped edit log) or the vertebra phantom")
+                           "(the skull from the shipped edit log, compressed side to side) or the vertebra phantom")
     demo.add_argument("--save-volume", action="store_true", help="also write the volume as NIfTI")
     demo.add_argument("--no-cache", action="store_true", help="compute every step again (no OUT/.cache)")
     demo.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")

@@ -421,6 +421,6 @@ def save_slices_png(volume: sitk.Image, path: str | os.PathLike, *, window="bone
         ax.set_axis_off()
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.94) if title else None)  # the title above the planes' own
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")

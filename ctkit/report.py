@@ -171,6 +171,15 @@ def _hist(values, xlabel, *, limits=(), log=True, w=4.0, h=2.8):
     return _png(fig)
 
 
+#: Where the report's 3-D pictures look from (world LPS): the patient's left, in front and above, upright
+#: (+z up): a skull shows its face and a vertebra its body, as an anatomy atlas draws them.
+VIEW_FROM = (1.0, -1.0, 0.6)
+
+
+def _view(pl) -> None:
+    pl.view_vector(VIEW_FROM, viewup=(0.0, 0.0, 1.0))
+
+
 def _render(meshes, *, window=(900, 420), titles=()) -> str:
     """Off-screen pictures side by side; ``meshes`` is a list of (mesh, kwargs)."""
     import pyvista as pv
@@ -181,7 +190,7 @@ def _render(meshes, *, window=(900, 420), titles=()) -> str:
         pl.add_mesh(m, **kw)
         if i < len(titles):
             pl.add_text(titles[i], font_size=10)
-        pl.view_isometric()
+        _view(pl)
     pl.link_views()
     img = pl.screenshot(return_img=True)
     pl.close()
@@ -202,7 +211,7 @@ def _scene_html(mesh, scalars=None, cmap="viridis") -> str:
     try:
         kw = dict(scalars=scalars, cmap=cmap) if scalars is not None else dict(color="ivory")
         pl.add_mesh(mesh, smooth_shading=True, **kw)
-        pl.view_isometric()
+        _view(pl)
         return vtkjs_document(pl.render_window, title="3-D scene")
     except MissingDependencyError as exc:
         raise MissingDependencyError(f"the report's 3-D scene: {exc}") from None
@@ -419,7 +428,7 @@ def _fig_patches(step_path: Path) -> str:
         skin.mapper.SetRelativeCoincidentTopologyPolygonOffsetParameters(2.0, 2.0)
         pl.add_mesh(model.boundaries(points_per_edge=6), color="black", line_width=1.5)
         pl.add_text(f"{model.n_patches} B-spline patches, {len(model.names)} part(s)", font_size=10)
-        pl.view_isometric()
+        _view(pl)
         img = pl.screenshot(return_img=True)
     finally:
         pl.close()

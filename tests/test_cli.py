@@ -57,6 +57,19 @@ def test_demo_on_the_sample_head_ct(tmp_path, cranium_file):
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert summary["hu_min"] == -1024 and summary["hu_max"] == 2986
     assert "[ctkit" in res.stderr  # progress goes to stderr
+    assert "the skull" in res.stdout and "compression test: stiffness" in res.stdout
+    import pyvista as pv
+
+    from ctkit.fe.contact import mesh_pieces
+
+    mesh = pv.read(out / "mesh.vtu")
+    assert 20_000 <= mesh.n_cells <= 50_000 and mesh_pieces(mesh)[0] == 1  # the paper's range; one bone
+    b = mesh.bounds  # the whole skull (about 14 x 20 x 15.5 cm in this scan), not the mandible's pieces
+    assert 120 < b[1] - b[0] < 160 and 170 < b[3] - b[2] < 215 and 140 < b[5] - b[4] < 170
+    assert 4.5e5 < mesh.volume < 6.5e5  # mm^3: label 2's 551 cm^3
+    fe = json.loads((out / "fe.json").read_text(encoding="utf-8"))
+    assert fe["axis"] == "x" and fe["contact"] == "slab" and fe["stiffness_N_per_mm"] > 0
+    assert min(fe["contact_area_mm2"].values()) > 1000 and min(fe["n_fixed_nodes"], fe["n_loaded_nodes"]) >= 30
 
 
 @pytest.mark.lumbar

@@ -202,15 +202,26 @@ DEMO_PARAMS: dict[str, dict[str, dict]] = {
     # and one on the aorta (ctkit.data.lumbar_seeds), cut from L2 and L4 at the discs and facet joints
     # the solid (when the [cad] extra is installed): one layout, no refinement; on L3 4,000 patches give
     # 0.03 mm mean and 0.36 mm largest deviation, +0.2 % volume, in about 15 s (2,400 patches: 0.04 mm mean,
-    # 0.44 mm largest, 9 s; before the quadric layout they missed two thin processes by 1.2 mm); the head CT's mandible
-    # comes in several pieces, which no single solid bounds: refused, and the run goes on
+    # 0.44 mm largest, 9 s; before the quadric layout they missed two thin processes by 1.2 mm)
     "lumbar": {"segment": {"method": "grow"}, "surface": {"label": 3, "sigma_mm": 1.5, "target_reduction": 0.5},
                "solid": {"n_patches": 4000, "max_refinements": 0, "tolerance_mm": 0.5},
                "mesh": {"engine": "auto", "quality": "fast", "target_elements": 30000}},
     "phantom": {"surface": {"target_reduction": 0.8}, "mesh": {"quality": "fast"}},
-    "cranium": {"surface": {"target_reduction": 0.8}, "solid": {"n_patches": 2400, "max_refinements": 0,
-                                                                "tolerance_mm": 0.5},
-                "mesh": {"quality": "fast"}},
+    # the skull of the head CT: label 2 of the shipped edit log (ctkit.data.edit_log_path("cranium_mandible"):
+    # 1 mandible, 2 skull, 3 cervical spine), whose pieces besides the skull (551 cm^3) are crumbs under
+    # 0.2 cm^3 the surface stage drops; fTetWild (Gmsh, which "auto" would pick for this closed surface,
+    # ran over 20 minutes on its 250 handles); CT materials with Morgan's pooled-site law (no law of the
+    # skull in ctkit.material.LAWS). The load case: the skull has no endplates and the scan cuts its base
+    # at the upper teeth, so a vertex-to-base test would rest on the scan's cut; it is compressed from side
+    # to side instead (biparietal, as in lateral head-compression tests), between bare plates potted 4 mm
+    # into the parietals (about 2,300-2,600 mm^2 and 65 nodes each). Planes fitted to the "endplates" would
+    # take the inner table of the vault, facing the other way inside the cranial cavity. The solid: the
+    # skull's walls are thinner than a patch, and fit_nurbs refuses it; the run goes on
+    "cranium": {"surface": {"label": 2, "target_reduction": 0.9, "min_component_mm3": 1000.0},
+                "solid": {"n_patches": 2400, "max_refinements": 0, "tolerance_mm": 0.5},
+                "mesh": {"engine": "ftetwild", "quality": "fast", "target_elements": 30000},
+                "material": {"law": "morgan2003_pooled"},
+                "fe": {"axis": "x", "contact": "slab", "band_mm": 4.0}},
 }
 
 
