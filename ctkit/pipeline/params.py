@@ -210,12 +210,12 @@ DEMO_PARAMS: dict[str, dict[str, dict]] = {
     # the skull of the head CT: label 2 of the shipped edit log (ctkit.data.edit_log_path("cranium_mandible"):
     # 1 mandible, 2 skull, 3 cervical spine), whose pieces besides the skull (551 cm^3) are crumbs under
     # 0.2 cm^3 the surface stage drops; fTetWild (Gmsh, which "auto" would pick for this closed surface,
-    # ran over 20 minutes on its 250 handles); CT materials with Morgan's pooled-site law (no law of the
+    # had not finished after 20 minutes on a loaded machine); CT materials with Morgan's pooled-site law (no law of the
     # skull in ctkit.material.LAWS). The load case: the skull has no endplates and the scan cuts its base
     # at the upper teeth, so a vertex-to-base test would rest on the scan's cut; it is compressed from side
     # to side instead (biparietal, as in lateral head-compression tests), between bare plates potted 4 mm
-    # into the parietals (about 2,300-2,600 mm^2 and 65 nodes each). Planes fitted to the "endplates" would
-    # take the inner table of the vault, facing the other way inside the cranial cavity. The solid: the
+    # into the parietals (about 2,300-2,600 mm^2 and 65 nodes each). The endplate finder takes the inner
+    # table inside the cranial cavity for an endplate (along z its bottom plate lay at mid-height). The solid: the
     # skull's walls are thinner than a patch, and fit_nurbs refuses it; the run goes on
     "cranium": {"surface": {"label": 2, "target_reduction": 0.9, "min_component_mm3": 1000.0},
                 "solid": {"n_patches": 2400, "max_refinements": 0, "tolerance_mm": 0.5},
