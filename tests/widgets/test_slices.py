@@ -150,10 +150,12 @@ def test_the_slices_either_side_go_ahead_and_are_dropped_when_the_picture_change
     viewer.set_params(index=3)
     shape = viewer.slice_viewer.views[0].image.shape
     assert canvas.ahead == {"plane": "axial", "lo": 2, "hi": 4}
-    for name, i in (("ahead_lo", 2), ("ahead_hi", 4)):
-        want = viewer._render("axial", i)
-        assert np.frombuffer(getattr(canvas, name), np.uint8).reshape(shape).tolist() == want.tolist()
     assert canvas.ahead_hi != canvas.pic0  # slice 3 (shown) holds the 777 HU voxel, slice 4 does not
+    sent = {i: np.frombuffer(getattr(canvas, name), np.uint8).reshape(shape).copy()
+            for name, i in (("ahead_lo", 2), ("ahead_hi", 4))}
+    for i, picture in sent.items():  # what went ahead is the picture the kernel draws when the slice is shown
+        viewer.set_params(index=i)
+        assert viewer.slice_viewer.views[0].image.tolist() == picture.tolist()
     viewer.set_params(index=0)
     assert canvas.ahead == {"plane": "axial", "lo": None, "hi": 1} and canvas.ahead_lo == b""
     viewer.set_params(window=(1000, 400))  # the same slice, a new picture (1000 HU grey): the ones ahead are stale
