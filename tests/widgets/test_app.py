@@ -354,3 +354,23 @@ def test_a_run_from_a_callback_thread_renders_3d_on_the_main_thread(ct, monkeypa
         assert len(set(map(id, scenes))) == 1 and scenes[0].runner.stats["dispatched"] == 1
     finally:
         app.close()
+
+
+def test_slice_preview_follows_the_volume_direction():
+    """A volume whose j axis runs the other way is drawn flipped: anterior up, as the slice viewer shows it."""
+    import SimpleITK as sitk
+
+    from widgets.app.previews import SliceView
+
+    arr = np.zeros((3, 8, 8), np.int16)
+    arr[:, :2, :] = 1000  # bright rows at low j
+    pictures = {}
+    for name, direction in {"identity": (1, 0, 0, 0, 1, 0, 0, 0, 1), "flipped": (1, 0, 0, 0, -1, 0, 0, 0, 1)}.items():
+        img = sitk.GetImageFromArray(arr)
+        img.SetDirection(direction)
+        view = SliceView(ipw, "load", max_size=64)
+        view.set_data(name, img, None)
+        pictures[name] = pixels(view.image.value)[..., 0].astype(int)
+    top, bottom = (pictures["identity"][:8].mean(), pictures["identity"][-8:].mean())
+    assert top - bottom > 100  # the bright rows (low j) at the top without a flip
+    np.testing.assert_array_equal(pictures["flipped"], pictures["identity"][::-1])

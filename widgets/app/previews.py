@@ -15,7 +15,11 @@ __all__ = ["SliceView", "colour", "colour_bar_png"]
 
 
 class SliceView:
-    """A CT slice (with the label map over it) and its plane / slice controls."""
+    """A CT slice (with the label map over it) and its plane / slice controls.
+
+    The slice is drawn in radiological orientation from the volume's direction
+    (anterior up in axial views, as the slice viewer shows it).
+    """
 
     def __init__(self, ipw, stage: str, max_size: int):
         self.stage = stage
@@ -23,6 +27,7 @@ class SliceView:
         self.key = None
         self._arr = self._labels = None
         self._spacing = (1.0, 1.0, 1.0)
+        self._direction = None
         self.plane = ipw.ToggleButtons(options=PLANES, value="axial", style={"button_width": "72px"})
         self.plane.add_class("ctkit-plane")
         self.index = ipw.IntSlider(min=0, max=0, value=0, description="slice", continuous_update=True)
@@ -46,7 +51,8 @@ class SliceView:
         old_shape = None if self._arr is None else self._arr.shape
         self._arr = image_to_array(volume)
         self._labels = image_to_array(labels) if labels is not None else None
-        self._spacing = geometry(volume).spacing
+        g = geometry(volume)
+        self._spacing, self._direction = g.spacing, g.direction
         self.key = key
         n = self.n_slices(self.plane.value)
         self.index.max = n - 1
@@ -67,7 +73,8 @@ class SliceView:
         plane, index = self.plane.value, int(self.index.value)
         index = min(index, self.n_slices(plane) - 1)
         self.image.value = render_png(self._arr, self._spacing, plane, index, level=level, width=width,
-                                      labels_arr=self._labels, opacity=0.45, max_size=self.max_size)
+                                      labels_arr=self._labels, opacity=0.45, max_size=self.max_size,
+                                      direction=self._direction)
         self.frames += 1
 
 
