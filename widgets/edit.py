@@ -480,13 +480,7 @@ class EditWidget(EditTools, SliceParams, QuietControls):
 
     def _render_slice(self, plane: str, index: int) -> np.ndarray:
         """Any slice as an (rows, cols, 3) uint8 picture with the labels in colour."""
-        key = (plane, index, self._window)
-        grey = self._grey_cache.get(key)
-        if grey is None:
-            grey = window_to_uint8(plane_of(self._arr, plane, index), *self._window)
-            if len(self._grey_cache) > 64:
-                self._grey_cache.clear()
-            self._grey_cache[key] = grey
+        grey = self._grey(plane, index)
         img = self.log.labels
         view = sitk.GetArrayViewFromImage(img)
         lab = np.array(plane_of(view, plane, index))

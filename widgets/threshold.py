@@ -11,7 +11,7 @@ import SimpleITK as sitk
 
 from ctkit.convert import array_to_image, geometry, image_to_array, image_to_local_grid, local_to_world
 from ctkit.errors import ParameterError
-from ctkit.render import LABEL_COLOURS, PLANES, WINDOWS, plane_of, plane_spacing, slice_rgb, window_to_uint8
+from ctkit.render import LABEL_COLOURS, PLANES, WINDOWS, plane_of, plane_spacing, slice_rgb
 from ctkit.segment import TISSUE_PRESETS, hu_histogram, suggest_threshold, threshold_hu
 
 from ._base.canvas import SliceParams, step_slice
@@ -375,17 +375,6 @@ class ThresholdWidget(PipelineParams, SliceParams, QuietControls):
     # -- internals ----------------------------------------------------------------------------
     def _window_changed(self) -> None:
         self._grey_cache.clear()
-
-    def _grey(self, plane: str, index: int) -> np.ndarray:
-        """The windowed grey slice (cached: a range move redraws only the overlay)."""
-        key = (plane, index, tuple(self._window))
-        g = self._grey_cache.get(key)
-        if g is None:
-            g = window_to_uint8(plane_of(self._arr, plane, index), *self._window)
-            if len(self._grey_cache) > 64:
-                self._grey_cache.clear()
-            self._grey_cache[key] = g
-        return g
 
     def _render_slice(self, plane: str, index: int) -> np.ndarray:
         """Any slice as an (rows, cols, 3) uint8 picture: the grey CT, the voxels in range in :data:`RANGE_COLOUR`."""

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ctkit.render import plane_of, window_to_uint8
+
 from .checks import check_fraction, check_slice, check_window
 from .deps import require_anywidget
 
@@ -93,9 +95,10 @@ def __getattr__(name):
 class SliceParams:
     """Mixin of the widgets with a slice view: its ``plane``, ``index``, ``window`` and ``opacity`` parameters.
 
-    The widget has ``_geom`` (the volume's geometry), ``_w_plane`` (the plane
-    control), ``_w_slice`` (the slice slider), ``_window``, ``_opacity`` and
-    ``_ready`` (False until its constructor has set the parameters).
+    The widget has ``_geom`` (the volume's geometry), ``_arr`` (its HU array),
+    ``_w_plane`` (the plane control), ``_w_slice`` (the slice slider),
+    ``_window``, ``_opacity``, ``_grey_cache`` (a dict) and ``_ready`` (False
+    until its constructor has set the parameters).
     """
 
     @property
@@ -132,5 +135,20 @@ class SliceParams:
     def _window_changed(self) -> None:
         """Forget the grey slices drawn with the old window."""
         self._grey_cache.clear()
+
+    def _cached_slice(self, key, make):
+        """``make()`` kept under ``key`` in ``_grey_cache`` (at most 64 pictures, then the cache starts again)."""
+        picture = self._grey_cache.get(key)
+        if picture is None:
+            picture = make()
+            if len(self._grey_cache) > 64:
+                self._grey_cache.clear()
+            self._grey_cache[key] = picture
+        return picture
+
+    def _grey(self, plane: str, index: int) -> np.ndarray:
+        """The windowed grey slice (cached: a range, label or overlay change redraws only what lies over it)."""
+        return self._cached_slice((plane, index, tuple(self._window)),
+                                  lambda: window_to_uint8(plane_of(self._arr, plane, index), *self._window))
 
 

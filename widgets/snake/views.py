@@ -10,7 +10,7 @@ import SimpleITK as sitk
 
 from ctkit.convert import array_to_image, index_to_world
 from ctkit.errors import CTKitError, ParameterError
-from ctkit.render import LABEL_COLOURS, plane_of, plane_shape, plane_spacing, slice_rgb, sphere_circles, window_to_uint8
+from ctkit.render import LABEL_COLOURS, plane_of, plane_shape, plane_spacing, slice_rgb, sphere_circles
 from ctkit.segment import intensity_region
 from ctkit.surface import marching_cubes
 
@@ -84,16 +84,6 @@ class FrameViews:
     the state and the controls)."""
 
     # -- internals: views ---------------------------------------------------------------------
-    def _grey(self, plane, index):
-        key = (plane, index, self._window)
-        g = self._grey_cache.get(key)
-        if g is None:
-            g = window_to_uint8(plane_of(self._arr, plane, index), *self._window)
-            if len(self._grey_cache) > 64:
-                self._grey_cache.clear()
-            self._grey_cache[key] = g
-        return g
-
     def _render_slice(self, plane: str, index: int) -> np.ndarray:
         """Any slice as an (rows, cols, 3) uint8 picture: the grey CT, or the speed image with the speed
         toggle on; the snake's frame shown in colour."""
@@ -116,8 +106,8 @@ class FrameViews:
         """
         p = self._params
         key = ("speed", plane, index, p["lower"], p["upper"], p["smoothness"], self._speed_given)
-        rgb = self._grey_cache.get(key)
-        if rgb is None:
+
+        def make():
             if self._speed_given:
                 s = plane_of(sitk.GetArrayViewFromImage(self._speed), plane, index).astype(np.float32)
             else:
@@ -125,11 +115,9 @@ class FrameViews:
                 s = sitk.GetArrayFromImage(intensity_region(array_to_image(hu), lower=p["lower"], upper=p["upper"],
                                                             smoothness=p["smoothness"]))[0]
             t = ((np.clip(s, -1.0, 1.0) + 1.0) / 2.0)[..., None]
-            rgb = (SPEED_LOW * (1.0 - t) + SPEED_HIGH * t).astype(np.uint8)
-            if len(self._grey_cache) > 64:
-                self._grey_cache.clear()
-            self._grey_cache[key] = rgb
-        return rgb
+            return (SPEED_LOW * (1.0 - t) + SPEED_HIGH * t).astype(np.uint8)
+
+        return self._cached_slice(key, make)
 
     def _labels_plane(self, crop: np.ndarray | None, plane: str, index: int) -> np.ndarray:
         """The plane of the full label map holding ``crop`` in the roi box."""
