@@ -18,7 +18,7 @@ from functools import partial
 import numpy as np
 
 from ctkit.errors import CTKitError, ParameterError
-from ctkit.mesh import PRESETS, MeshingCancelled, check_mesh, part_names, tetrahedralize
+from ctkit.mesh import PRESETS, MeshingCancelled, check_mesh, meshing_info, part_names, tetrahedralize
 
 from ._base.checks import check_choice, check_known, check_number, check_whole
 from ._base.controls import close_all, flow
@@ -242,7 +242,9 @@ class MeshWidget(JobWidget, CutView, PipelineParams):
     progress_log : list of (float, str)
         ``(fraction, message)`` of every progress report of the last run.
     last_run : dict
-        ``seconds``, ``n_elements``, ``n_nodes`` of the last finished run.
+        ``seconds``, ``n_elements``, ``n_nodes`` of the last finished run, ``engine``
+        (the mesher that ran, "Gmsh" or "fTetWild", shown in the status line) and,
+        when ``engine="auto"`` chose it, ``engine_reason``.
     last_update : dict
         Timings (s) of the latest 3-D update: ``cut_s``, ``render_s``, ``update_s``.
 
@@ -689,6 +691,8 @@ class MeshWidget(JobWidget, CutView, PipelineParams):
             text = f"{m.n_cells:,} elements, {m.n_points:,} nodes"
             if self.last_run.get("seconds") is not None:
                 text += f" in {self.last_run['seconds']:.1f} s"
+            if self.last_run.get("engine"):  # which mesher ran (engine "auto" chooses): and why, when it chose
+                text += f" by {self.last_run['engine']}" + html.escape(self.last_run.get("engine_reason", ""))
             text += f"; {r.n_warnings} warnings ({r.warnings_pct:.3f}%), {r.n_errors} errors"
             if s == "cancelled":
                 text = "cancelled; showing the previous mesh: " + text
@@ -724,7 +728,11 @@ class MeshWidget(JobWidget, CutView, PipelineParams):
             self._result, self._report, self._result_key = mesh, report, key
             self._hist_png = hist
             self._display = None
-            self.last_run = {"seconds": seconds, "n_elements": int(mesh.n_cells), "n_nodes": int(mesh.n_points)}
+            info = meshing_info(mesh)
+            ran = {"gmsh": "Gmsh", "ftetwild": "fTetWild"}.get(info.get("engine"), "")
+            self.last_run = {"seconds": seconds, "n_elements": int(mesh.n_cells), "n_nodes": int(mesh.n_points),
+                             "engine": ran, "engine_reason": f" ({info['engine_reason']})" if ran and
+                             info.get("engine_requested") == "auto" and info.get("engine_reason") else ""}
         self._w_table.value = report._repr_html_()
         self._w_hist.value = hist
         names = part_names(mesh)

@@ -198,11 +198,37 @@ def test_run_gives_mesh_quality_table_and_histograms():
         assert states == [("idle", "running"), ("running", "done")]
         assert [c["new"] for c in seen if c["name"] == "result"] == [mesh.n_cells]
         assert f"{mesh.n_cells:,} elements" in control(w, "ctkit-mesh-status").value
+        assert w.last_run["engine"] == "fTetWild" and " by fTetWild;" in control(w, "ctkit-mesh-status").value
         assert changed(before, w.preview_png()) > 0.02  # the cut mesh replaced the input surface
         w.set_params(edge_length=3.0)
         assert w.stale and "press Run" in control(w, "ctkit-mesh-status").value
         bundle = mime(w)
         assert "image/png" in bundle and "MeshWidget" in bundle["text/plain"]
+    finally:
+        w.close()
+
+
+def test_the_status_says_which_mesher_ran_and_why_auto_chose_it():
+    pytest.importorskip("gmsh", reason="the [gmsh] extra is part of the test set-up")
+    w = MeshWidget(ball(), edge_length=4.0, engine="auto", view_size=(80, 60))
+    try:
+        w.run(blocking=True)
+        status = control(w, "ctkit-mesh-status").value
+        assert meshing_info(w.result)["engine"] == "gmsh" and w.last_run["engine"] == "Gmsh"
+        assert " by Gmsh (auto: every surface is closed, manifold and free of self-intersections);" in status
+        w.set_params(engine="ftetwild")  # asked for: no reason to give
+        w.run(blocking=True)
+        assert w.last_run == {**w.last_run, "engine": "fTetWild", "engine_reason": ""}
+        assert " by fTetWild;" in control(w, "ctkit-mesh-status").value
+    finally:
+        w.close()
+    holed = ball().clip(normal="z", origin=(0, 0, 8.0))  # open: auto takes fTetWild and says why
+    w = MeshWidget(holed, edge_length=4.0, engine="auto", view_size=(80, 60))
+    try:
+        w.run(blocking=True)
+        assert w.last_run["engine"] == "fTetWild"
+        assert "by fTetWild (auto: part &#x27;part1&#x27; is not a clean closed surface" in \
+            control(w, "ctkit-mesh-status").value
     finally:
         w.close()
 
