@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import pyvista as pv
@@ -165,3 +167,23 @@ def test_crossing_labels_names_the_pairs_that_cross():
     b = pv.Sphere(radius=5.0, center=(8.0, 0.0, 0.0), theta_resolution=20, phi_resolution=20)
     found = crossing_labels({1: a, 2: b, 3: b.translate((0.0, 20.0, 0.0))})
     assert list(found) == [(1, 2)] and found[(1, 2)] > 0
+
+
+def test_gmsh_refuses_self_intersecting_and_non_manifold_surfaces_and_auto_says_why(ball):
+    pts = np.asarray(ball.points).copy()
+    pts[int(np.argmax(pts[:, 2]))] = (0.0, 0.0, -20.0)  # the north pole pulled through the south pole
+    crossed = pv.PolyData.from_regular_faces(pts, ball.regular_faces)
+    with pytest.raises(InputError, match=r"surface of part 'part1' intersects itself: \d+ pairs of triangles cross"):
+        tetrahedralize(crossed, engine="gmsh", edge_length=2.0)
+    engine, reason = gmsh_meshing.choose_engine("auto", prepare_parts(crossed), True)
+    # the reason is the check's whole first clause (not cut at the decimal point of a coordinate)
+    assert engine == "ftetwild" and re.fullmatch(
+        r"auto: part 'part1' is not a clean closed surface \(surface of part 'part1' intersects itself: "
+        r"\d+ pairs of triangles cross\)", reason), reason
+    f = ball.regular_faces  # a fin on one edge: that edge has three triangles
+    fin = pv.PolyData.from_regular_faces(np.vstack([ball.points, ball.points[f[0, 0]] + (0.0, 0.0, 3.0)]),
+                                         np.vstack([f, [[f[0, 0], f[0, 1], ball.n_points]]]))
+    with pytest.raises(InputError, match=r"not closed: \d+ edges are not used once in each direction"):
+        tetrahedralize(fin, engine="gmsh", edge_length=2.0)
+    engine, reason = gmsh_meshing.choose_engine("auto", prepare_parts(fin), True)
+    assert engine == "ftetwild" and reason.endswith("(holes, or faces facing the wrong way))"), reason

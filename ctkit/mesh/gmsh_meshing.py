@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import tempfile
 import time
 from pathlib import Path
@@ -52,12 +53,17 @@ def choose_engine(engine: str, parts: list[Part], check_input: bool) -> tuple[st
         try:
             check_part(p)
         except InputError as exc:
-            return "ftetwild", f"auto: part {p.name!r} is not a clean closed surface ({str(exc).split('.')[0]})"
+            return "ftetwild", f"auto: part {p.name!r} is not a clean closed surface ({_first_clause(exc)})"
     try:
         check_parts_apart(parts)
     except InputError as exc:
         return "ftetwild", f"auto: {str(exc).split(':')[0]}"
     return "gmsh", "auto: every surface is closed, manifold and free of self-intersections"
+
+
+def _first_clause(exc: Exception) -> str:
+    """What is wrong, from a check's message: its first sentence without the places (their mm have dots)."""
+    return re.split(r"\.\s|, near \(", str(exc), maxsplit=1)[0].rstrip(".")
 
 
 def _emit(progress, frac: float, message: str) -> None:
