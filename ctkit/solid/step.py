@@ -19,6 +19,12 @@ def _solids(solid) -> dict:
     if isinstance(solid, SolidModel):
         return dict(solid.solids)
     if isinstance(solid, dict):
+        bad = {str(k): type(v).__name__ for k, v in solid.items() if not hasattr(v, "ShapeType")}
+        if bad:
+            raise ParameterError(
+                "solid: a dict must map part names to OpenCascade solids (a SolidModel's .solids), but "
+                + ", ".join(f"{k!r} is a {t}" for k, t in list(bad.items())[:3]) + (" ..." if len(bad) > 3 else "")
+            )
         return dict(solid)
     if hasattr(solid, "ShapeType"):
         found = _occ.solids_of(solid)
@@ -64,6 +70,8 @@ def write_step(solid, path: str | os.PathLike, *, schema: str = "AP214") -> Path
     if schema not in _SCHEMAS:
         raise ParameterError(f"schema must be one of {sorted(_SCHEMAS)}, got {schema!r}")
     parts = _solids(solid)
+    if not parts:
+        raise ParameterError("solid holds no part: nothing to write to a STEP file")
     o = _occ.occ()
     app = o.XCAFApp_Application.GetApplication_s()
     doc = o.TDocStd_Document(o.TCollection_ExtendedString("MDTV-XCAF"))

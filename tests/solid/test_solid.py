@@ -162,6 +162,25 @@ def test_self_intersecting_surface_is_refused(ball):
         fit_nurbs(pv.PolyData.from_regular_faces(pts, ball.regular_faces))
 
 
+def test_bad_step_files_and_arguments_are_refused(tmp_path, ball_model):
+    with pytest.raises(ParameterError, match=r"\.step or \.stp files, got 'ball\.stl'"):
+        write_step(ball_model, tmp_path / "ball.stl")
+    with pytest.raises(ParameterError, match=r"schema must be one of .*'AP999'"):
+        write_step(ball_model, tmp_path / "ball.step", schema="AP999")
+    with pytest.raises(ParameterError, match="SolidModel"):
+        write_step("ball", tmp_path / "ball.step")
+    with pytest.raises(ParameterError, match=r"names to OpenCascade solids .*'part1' is a dict"):
+        write_step(ball_model.record, tmp_path / "ball.step")  # the record, not the solids
+    with pytest.raises(ParameterError, match="no part"):
+        write_step({}, tmp_path / "ball.step")
+    assert list(tmp_path.iterdir()) == []  # nothing written, not even a temporary file
+    with pytest.raises(InputError, match=r"missing\.step does not exist"):
+        read_step(tmp_path / "missing.step")
+    (tmp_path / "junk.step").write_text("not a STEP file\n")
+    with pytest.raises(InputError, match=r"junk\.step is not a STEP file OpenCascade can read"):
+        read_step(tmp_path / "junk.step")
+
+
 def test_bad_parameters_are_refused(ball):
     with pytest.raises(ParameterError, match="not both"):
         fit_nurbs(ball, patch_size_mm=2.0, n_patches=100)
