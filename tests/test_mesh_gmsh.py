@@ -28,7 +28,7 @@ def _tets(mesh):
     return np.asarray(mesh.cells_dict[pv.CellType.TETRA])
 
 
-def test_gmsh_meshes_a_clean_surface(ball):
+def test_gmsh_meshes_a_clean_surface(ball, tmp_path):
     m = tetrahedralize(ball, engine="gmsh", edge_length=2.0)
     info = meshing_info(m)
     assert info["engine"] == "gmsh" and info["engine_requested"] == "gmsh" and "Gmsh" in info["mesher"]
@@ -38,6 +38,12 @@ def test_gmsh_meshes_a_clean_surface(ball):
     assert m.volume == pytest.approx(4 / 3 * np.pi * 1000.0, rel=0.02)
     rep = check_mesh(m)
     assert rep.n_errors == 0 and rep.n_warnings <= 0.001 * m.n_cells
+    # exported as fTetWild's meshes are: one ABAQUS/CalculiX element set and surface per part
+    from ctkit.export import write_mesh
+
+    inp = write_mesh(m, tmp_path / "ball.inp").read_text()
+    assert f"{m.n_points} nodes, {m.n_cells} elements, parts part1" in inp
+    assert "*ELEMENT, TYPE=C3D4, ELSET=part1" in inp and "*SURFACE, NAME=S_part1, TYPE=ELEMENT" in inp
     # a finer size gives more elements
     assert tetrahedralize(ball, engine="gmsh", edge_length=1.5).n_cells > 1.5 * m.n_cells
 
