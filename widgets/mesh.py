@@ -21,7 +21,7 @@ from ctkit.errors import CTKitError, ParameterError
 from ctkit.mesh import PRESETS, MeshingCancelled, check_mesh, meshing_info, part_names, tetrahedralize
 
 from ._base.checks import check_choice, check_known, check_number, check_whole
-from ._base.controls import close_all, flow
+from ._base.controls import close_all, flow, hidden_while_empty
 from ._base.cuts import (  # noqa: F401 - the cut views were defined here first
     CLIP_AXES,
     CLIP_KEYS,
@@ -348,7 +348,7 @@ class MeshWidget(JobWidget, CutView, PipelineParams):
         self._job_controls(ipw, "mesh", run="Run", run_width="90px", progress_width="200px")
         self._w_table = classed(ipw.HTML(), "ctkit-mesh-quality-table")
         self._w_legend = classed(ipw.HTML(), "ctkit-mesh-legend")
-        self._w_hist = classed(ipw.Image(format="png"), "ctkit-mesh-histograms")
+        self._w_hist = hidden_while_empty(classed(ipw.Image(format="png"), "ctkit-mesh-histograms"))
         self._w_run.disabled = self._surface is None
         self._w_cancel.on_click(lambda _: self.cancel())
 

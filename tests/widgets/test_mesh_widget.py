@@ -6,7 +6,7 @@ import pyvista
 
 from ctkit.errors import InputError, MeshingCancelled, ParameterError
 from ctkit.mesh import PRESETS, check_mesh, meshing_info, orient_elements
-from widgets.mesh import Cutter, MeshWidget
+from widgets.mesh import Cutter, MeshWidget, aim_camera
 
 from ._helpers import changed, control, mime, pixels, round_trip
 
@@ -297,6 +297,26 @@ def test_cut_position_axis_mode_and_colouring_change_the_view(shown):
     assert changed(a, shown.preview_png()) < 0.003  # back where it started
     shown.set_params(clip_mode="off")
     assert shown.last_update["n_cells_shown"] == shown.result.n_cells
+
+
+@pytest.mark.parametrize("axis", ["x", "y", "z"])
+def test_the_cut_view_frames_a_long_block_whole(axis):
+    # 8 x 8 x 16 mm (the material widget's prism, 2:1): seen side on, a fixed zoom cut its ends off
+    box = pyvista.Box(bounds=(2.0, 10.0, 2.0, 10.0, 2.0, 18.0))
+    pl = pyvista.Plotter(off_screen=True, window_size=(160, 120))
+    try:
+        pl.set_background("white")
+        pl.add_mesh(box, color="black", lighting=False, reset_camera=False)
+        aim_camera(pl, box.bounds, axis=axis)
+        dark = np.asarray(pl.screenshot(return_img=True)).max(axis=2) < 128
+    finally:
+        pl.close()
+    rows, cols = np.nonzero(dark)
+    assert rows.size, "nothing drawn"
+    # every edge of the block is inside the picture, with a margin, and it fills it (not a dot far away)
+    assert rows.min() >= 2 and rows.max() <= 117 and cols.min() >= 2 and cols.max() <= 157, (
+        axis, (rows.min(), rows.max()), (cols.min(), cols.max()))
+    assert max((rows.max() - rows.min()) / 120, (cols.max() - cols.min()) / 160) > 0.75
 
 
 def test_flagged_elements_are_highlighted():

@@ -1,4 +1,5 @@
-"""Controls of every widget: set them from code without their callbacks reacting, widen a slider, close all."""
+"""Controls of every widget: set them from code without their callbacks reacting, widen a slider, close all,
+hide a picture until it has one."""
 
 from __future__ import annotations
 
@@ -41,6 +42,21 @@ def widen_to(slider, value) -> None:
     slider.max = max(slider.max, value)
     slider.min = min(slider.min, value)
     slider.value = value
+
+
+def hidden_while_empty(image):
+    """Show an ``ipywidgets.Image`` only while it holds a picture; returns ``image``.
+
+    An Image without a value is drawn by the browser as a broken-picture icon
+    (a mesh's histograms before the first run, the app's previews before a
+    stage has run); hidden, it takes no room either.
+    """
+    def show(_=None):
+        image.layout.display = None if image.value else "none"
+
+    image.observe(show, names="value")
+    show()
+    return image
 
 
 def flow(children, *, grow_min: str | None = None):

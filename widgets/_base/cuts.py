@@ -149,8 +149,26 @@ def aim_camera(plotter, bounds, *, axis: str = "x", mode: str = "crinkle", inver
     radius = max(float(np.linalg.norm(b[1::2] - b[0::2])) / 2.0, 1e-6)
     plotter.camera_position = [tuple(centre + 4.0 * radius * direction), tuple(centre), up]
     plotter.renderer.ResetCamera(*b)
-    plotter.camera.Zoom(1.3)  # ResetCamera fits the bounding sphere, a box's corners leave room
+    plotter.camera.Zoom(1.3)  # ResetCamera fits the bounding sphere, a cube's corners leave room
+    # a long box's do not (a 8 x 8 x 16 mm block seen side on went past the top and bottom by 27 %):
+    # zoom back out until every corner is inside 95 % of the view (the view's size scales with the zoom)
+    reach = _corner_reach(plotter, b)
+    if reach > 0.95:
+        plotter.camera.Zoom(0.95 / reach)
     plotter.renderer.ResetCameraClippingRange()
+
+
+def _corner_reach(plotter, b) -> float:
+    """How far the corners of the box ``b`` reach in ``plotter``'s view (1: its edge), the larger of x and y."""
+    width, height = plotter.window_size
+    m = plotter.camera.GetCompositeProjectionTransformMatrix(width / height, -1.0, 1.0)
+    reach = 0.0
+    for x in b[0:2]:
+        for y in b[2:4]:
+            for z in b[4:6]:
+                px, py, _, w = m.MultiplyPoint((x, y, z, 1.0))
+                reach = max(reach, abs(px / w), abs(py / w))
+    return reach
 
 
 class CutControls:

@@ -17,7 +17,7 @@ from ctkit._progress import legacy_form
 from ctkit.errors import CTKitError, ParameterError
 from ctkit.pipeline import PARAMS, STAGES, Pipeline, params_from_toml
 
-from .._base.controls import QuietControls, close_all
+from .._base.controls import QuietControls, close_all, hidden_while_empty
 from .._base.deps import require_ipywidgets
 from .._base.scene import Scene
 from .fields import Field
@@ -199,13 +199,13 @@ class PipelineApp(QuietControls):
                 self._slices[stage] = sv
                 preview = sv.widget
             else:
-                img = ipw.Image(format="png", width=self.view_size[0], height=self.view_size[1])
+                img = hidden_while_empty(ipw.Image(format="png", width=self.view_size[0], height=self.view_size[1]))
                 img.add_class("ctkit-app-view")
                 img.add_class(f"ctkit-app-{stage}-view")
                 self._views[stage] = img
                 parts = [img]
                 if stage in _COLOUR_MAPS:
-                    bar = ipw.Image(format="png")
+                    bar = hidden_while_empty(ipw.Image(format="png"))
                     bar.add_class(f"ctkit-app-{stage}-colourbar")
                     self._bars[stage] = bar
                     parts.append(bar)

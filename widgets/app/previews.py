@@ -11,6 +11,8 @@ import SimpleITK as sitk
 from ctkit.convert import geometry, image_to_array
 from ctkit.render import PLANES, WINDOWS, render_png
 
+from .._base.controls import hidden_while_empty
+
 __all__ = ["SliceView", "colour", "colour_bar_png"]
 
 
@@ -32,7 +34,7 @@ class SliceView:
         self.plane.add_class("ctkit-plane")
         self.index = ipw.IntSlider(min=0, max=0, value=0, description="slice", continuous_update=True)
         self.index.add_class("ctkit-slice-index")
-        self.image = ipw.Image(format="png")
+        self.image = hidden_while_empty(ipw.Image(format="png"))  # until the stage has run
         self.image.add_class("ctkit-app-view")
         self.image.add_class(f"ctkit-app-{stage}-view")
         self.widget = ipw.VBox([self.image, self.plane, self.index])
