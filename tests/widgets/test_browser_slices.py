@@ -203,6 +203,11 @@ def test_slice_zoom_pan_window_and_crosshair_latencies_in_jupyterlab(lab):  # no
         kernel_ms = [1000 * t for t in r["draw_s"]]
         if os.environ.get("CTKIT_UPDATE_FIGURES") == "1":  # the README's picture of the three views
             page.evaluate("() => document.querySelectorAll('.Toastify').forEach((e) => e.remove())")
+            count = page.evaluate(SUM, CANVAS)[1]
+            page.mouse.click(sx, sy)  # the crosshair through the vertebra's middle: the axial view shows all of it
+            end = time.monotonic() + 10
+            while time.monotonic() < end and page.evaluate(SUM, CANVAS)[1] == count:
+                time.sleep(0.05)
             page.mouse.move(wide["x"] + wide["width"] * 0.3, wide["y"] + wide["height"] * 0.45)  # the read-out
             time.sleep(1.0)
             page.screenshot(path=str(REPO / "notebooks" / "figures" / "widget_slices.png"))
