@@ -193,3 +193,27 @@ def test_gmsh_refuses_self_intersecting_and_non_manifold_surfaces_and_auto_says_
         tetrahedralize(fin, engine="gmsh", edge_length=2.0)
     engine, reason = gmsh_meshing.choose_engine("auto", prepare_parts(fin), True)
     assert engine == "ftetwild" and reason.endswith("(holes, or faces facing the wrong way))"), reason
+
+
+def test_touching_step_solids_are_meshed_conformally_and_overlapping_ones_refused(tmp_path):
+    solid = pytest.importorskip("ctkit.solid")
+    pytest.importorskip("OCP")
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox
+    from OCP.gp import gp_Pnt
+
+    def box(x0, x1):
+        return BRepPrimAPI_MakeBox(gp_Pnt(x0, 0.0, 0.0), gp_Pnt(x1, 10.0, 10.0)).Solid()
+
+    # two boxes sharing the face x = 10: one mesh, the parts named as in the file, sharing their nodes there
+    path = solid.write_step({"lower": box(0.0, 10.0), "upper": box(10.0, 20.0)}, tmp_path / "boxes.step")
+    m = tetrahedralize(path, engine="gmsh", edge_length=2.0)
+    assert part_names(m) == ["lower", "upper"] and check_conformity(m).conformal
+    vol = m.compute_cell_sizes(length=False, area=False)["Volume"]
+    part = np.asarray(m.cell_data["part"])
+    assert [vol[part == k].sum() for k in (0, 1)] == pytest.approx([1000.0, 1000.0], rel=1e-6)
+    common = np.intersect1d(_tets(m)[part == 0], _tets(m)[part == 1])
+    assert len(common) > 20 and np.allclose(np.asarray(m.points)[common, 0], 10.0)
+    # overlapping boxes: the overlap would be a third part, in both; refused, naming them and its volume
+    path = solid.write_step({"lower": box(0.0, 12.0), "upper": box(10.0, 20.0)}, tmp_path / "overlap.step")
+    with pytest.raises(InputError, match=r"overlap \(lower and upper: 200 mm\^3 inside both\).*coincident faces"):
+        tetrahedralize(path, engine="gmsh", edge_length=2.0)

@@ -11,7 +11,8 @@ either
   conformal by construction; or
 - **a STEP solid** (a :class:`ctkit.solid.SolidModel` or a ``.step`` file)
   through Gmsh's OpenCascade kernel, touching solids fragmented so that they
-  share their faces.
+  share their faces (overlapping solids are refused: their overlap would be a
+  volume of its own).
 
 The volumes are meshed with HXT (``Mesh.Algorithm3D = 10``) and optimised with
 Gmsh's own and Netgen's optimisers. Gmsh runs in a child process: its global
@@ -111,13 +112,9 @@ else:
     gmsh.option.setNumber("Geometry.OCCImportLabels", 1)
     ents = gmsh.model.occ.importShapes(job["input"])
     vols = [e for e in ents if e[0] == 3]
-    if len(vols) > 1:
-        out, _ = gmsh.model.occ.fragment(vols[:1], vols[1:])
     gmsh.model.occ.synchronize()
-    vols = gmsh.model.getEntities(3)
-    volumes = {}
     found = []
-    for k, (_, vtag) in enumerate(vols):
+    for _, vtag in vols:
         label = gmsh.model.getEntityName(3, vtag) or ""
         found.append(label.split("/")[-1] if label else "")
     step_names = job.get("names") or []
@@ -125,7 +122,25 @@ else:
     for k, label in enumerate(found):
         name = label if label and label not in names else (step_names[k] if k < len(step_names) else f"part{k + 1}")
         names.append(name)
-        volumes[vols[k][1]] = k
+    # the solid (index in the file) each volume comes from: fragmenting touching solids makes their shared
+    # faces one; overlapping solids would give their overlap as a volume of its own, in both
+    parents = {vtag: [k] for k, (_, vtag) in enumerate(vols)}
+    if len(vols) > 1:
+        _, pieces = gmsh.model.occ.fragment(vols[:1], vols[1:])
+        parents = {}
+        for k, children in enumerate(pieces[:len(vols)]):
+            for d, vtag in children:
+                if d == 3:
+                    parents.setdefault(vtag, []).append(k)
+        gmsh.model.occ.synchronize()
+        both = {vtag: p for vtag, p in parents.items() if len(p) > 1}
+        if both:
+            pairs = sorted({tuple(names[k] for k in p) for p in both.values()})
+            lost = sum(gmsh.model.occ.getMass(3, vtag) for vtag in both)
+            print("CTKIT_REFUSED " + json.dumps({"pairs": pairs, "volume_mm3": lost}), flush=True)
+            gmsh.finalize()
+            sys.exit(3)
+    volumes = {vtag: p[0] for vtag, p in parents.items()}
 h = float(job["edge_length"])
 for key, value in (("Mesh.MeshSizeMax", h), ("Mesh.MeshSizeMin", h * float(job["min_size_fac"])),
                    ("Mesh.MeshSizeFromCurvature", 0), ("Mesh.MeshSizeExtendFromBoundary", 0),
@@ -237,7 +252,7 @@ def _require() -> None:
 
 def _run(job: dict, progress) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     tail: deque[str] = deque(maxlen=20)
-    info = None
+    info = refused = None
     with subprocess.Popen(
         [sys.executable, "-c", _WORKER, json.dumps(job)], cwd=job["tmp"], stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True, errors="replace", bufsize=1,
@@ -248,6 +263,8 @@ def _run(job: dict, progress) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]
                 line = line.rstrip()
                 if line.startswith("CTKIT_DONE "):
                     info = json.loads(line[len("CTKIT_DONE "):])
+                elif line.startswith("CTKIT_REFUSED "):
+                    refused = json.loads(line[len("CTKIT_REFUSED "):])
                 elif line.startswith("CTKIT_PROGRESS "):
                     frac, _, msg = line[len("CTKIT_PROGRESS "):].partition(" ")
                     progress(float(frac), msg)
@@ -258,6 +275,15 @@ def _run(job: dict, progress) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]
             proc.kill()
             proc.wait()
             raise
+    if refused is not None:
+        pairs = "; ".join(" and ".join(p) for p in refused["pairs"])
+        raise InputError(
+            f"solids of {os.path.basename(job['input'])} overlap ({pairs}: {refused['volume_mm3']:.3g} mm^3 inside "
+            "both): Gmsh would mesh the overlap as a part of its own. Solids meshed together must meet at "
+            "coincident faces (ctkit.solid.fit_nurbs fits each part on its own, so neighbouring parts' patches "
+            "cross by up to their deviation): mesh the parts' surfaces instead (tetrahedralize of "
+            "surface.label_surfaces, engine=\"gmsh\"), or each solid alone"
+        )
     if rc != 0 or info is None or not os.path.exists(job["output"]):
         how = f"signal {-rc}" if rc < 0 else f"exit status {rc}"
         raise InputError(

@@ -111,7 +111,8 @@ def tetrahedralize(
         A closed triangle surface in world mm, or several (a list; a dict
         name -> surface; a MultiBlock whose block names are the part names).
         With ``engine="gmsh"`` (or ``"auto"``) also a solid model: a
-        :class:`ctkit.solid.SolidModel` or the path of a ``.step``/``.stp`` file.
+        :class:`ctkit.solid.SolidModel` or the path of a ``.step``/``.stp`` file
+        (solids that touch share their faces; overlapping solids are refused).
         The shared-interface surface of
         :func:`ctkit.surface.marching_cubes_labels` (``cell_data["labels"]``)
         is split into one part per label (named ``label<k>``; pass
