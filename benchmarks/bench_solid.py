@@ -18,7 +18,9 @@ For each surface it prints: triangles and genus of the input, patches of the sol
 time split (Instant Meshes layout, least-squares fit, sewing), OpenCascade's validity and
 closedness, volume and area against the surface, the deviation between solid and surface both
 ways (mean / 95 % / max mm, area-weighted, measured on a 12 x 12 grid per patch), the angle
-between neighbouring patches across their seams (G1), and the STEP write/read time and size.
+between neighbouring patches across their seams (G1), and the STEP write/read time and size; for
+several parts sharing sheets of their surfaces (two vertebrae + disc), how far one part's patches lie
+from its neighbour's along them (the parts are fitted one by one, so their solids do not share faces).
 
 Targets of the vertebra phantom (issue 14): valid closed solid, volume within 0.5 %, deviation
 mean <= 0.05 mm and max <= 0.3 mm, fit <= 20 s on 2 cores. The machine is shared, so the load
@@ -86,6 +88,31 @@ def explain_refusal(surf: pv.PolyData, fig: dict) -> None:
           f"place {th[0]:.2f} mm; over the surface (2000 points): median {np.median(ok):.2f} mm, "
           f"{100 * np.mean(ok < fig['patch_size_mm']):.0f} % thinner than a patch, {100 * np.mean(ok < 1.0):.0f} % "
           f"under 1 mm")
+
+
+def interface_gaps(model, parts: dict, near_mm: float = 0.05) -> list[str]:
+    """Per pair of parts sharing a sheet of their surfaces: how far one part's patches lie from the other's there.
+
+    ``fit_nurbs`` fits each part on its own, so touching parts' solids do not meet at coincident faces;
+    the patch samples of part A within ``near_mm`` of B's input surface (A's side of the shared sheet)
+    are measured to B's patches (mean / max mm).
+    """
+    from ctkit.solid.report import distance_to_surface
+
+    tess = model.tessellate(samples=6)
+    part = np.asarray(tess.cell_data["part"])
+    names = model.names
+    skins = {n: tess.extract_cells(np.flatnonzero(part == k)).extract_surface(algorithm="dataset_surface")
+             for k, n in enumerate(names)}
+    out = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            pa = np.asarray(skins[a].points)
+            on = distance_to_surface(pa, parts[b]) < near_mm
+            if on.any():
+                gap = distance_to_surface(pa[on], skins[b])
+                out.append(f"{a}-{b} {gap.mean():.3f} / {gap.max():.3f} mm ({int(on.sum())} samples)")
+    return out
 
 
 def thin_plates() -> None:
@@ -256,6 +283,10 @@ def main() -> None:
             print(f"  seam angle mean {a['mean']:.2f}, 95 % {a['p95']:.2f}, max {a['max']:.1f} deg; STEP "
                   f"{path.stat().st_size / 1e6:.1f} MB, write {t2 - t1:.1f} s, read {t3 - t2:.1f} s, "
                   f"volume after the round trip {same:.1e} off")
+            if isinstance(surf, dict) and len(surf) > 1:
+                gaps = interface_gaps(model, surf)
+                if gaps:
+                    print("  shared sheets, one part's patches to the other's (mean / max): " + "; ".join(gaps))
             rows.append((name, tris, rep.n_patches, t_fit, str(rep.is_valid and rep.is_closed), rep.volume_error,
                          d["mean_mm"], d["p95_mm"], max(d["max_mm"], d["reverse_max_mm"]), a["p95"]))
     print(f"\nsummary ({load()}):")
