@@ -43,6 +43,28 @@ def _parameter_lines(path: Path) -> tuple[str, ...]:
     return (PARAMETER_LINES[0].replace('"phantom"', f'"{real}"'),) + PARAMETER_LINES[1:]
 
 
+#: The status a widget of a notebook shows once the notebook ran: notebook -> {status CSS class: text}. 07 used
+#: to end on "parameters changed since; run it again" (its last cell binned the materials without a new test).
+END_STATUS = {"07_materials_and_fe": {"ctkit-material-status": "compression test done"}}
+
+
+def widget_texts(nb, css_class: str) -> list[str]:
+    """The values, at the end of the run, of the widgets with ``css_class`` (from the saved widget state)."""
+    states = nb.metadata.get("widgets", {}).get("application/vnd.jupyter.widget-state+json", {}).get("state", {})
+    return [m["state"].get("value") for m in states.values() if css_class in m["state"].get("_dom_classes", ())]
+
+
+def check_end_status(name: str, nb) -> None:
+    """The widgets' statuses of :data:`END_STATUS` once ``nb`` (executed) ran, and no output asking for a re-run."""
+    for css_class, want in END_STATUS.get(name, {}).items():
+        got = widget_texts(nb, css_class)
+        assert got == [want], f"{name}: the widget's status ({css_class}) at the end is {got}, not [{want!r}]"
+    if name in END_STATUS:
+        stale = [i for i, c in enumerate(nb.cells) if c.cell_type == "code" for o in c.get("outputs", [])
+                 if "changed since" in json.dumps(o.get("text", "")) + json.dumps(o.get("data", {}))]
+        assert not stale, f"{name}: cells {stale} say parameters changed since the last run"
+
+
 def _cells(path: Path) -> list[dict]:
     return json.loads(path.read_text(encoding="utf-8"))["cells"]
 
@@ -109,6 +131,7 @@ def _run(path: Path, workdir: Path, data: str, **env_extra) -> float:
     noisy = [i for i, c in enumerate(nb.cells) if c.cell_type == "code" for o in c.get("outputs", [])
              if o.get("output_type") == "stream" and o.get("name") == "stderr" and "RenderWindow" in o.get("text", "")]
     assert not noisy, f"{path.name} ({data}): cells {noisy} print a VTK render window warning on stderr"
+    check_end_status(path.stem, nb)
     return seconds
 
 
