@@ -107,8 +107,9 @@ class EditWidget(EditTools, SliceParams, QuietControls):
         piece under it); the brush's editable range ``hu_range=(lower,
         upper)`` HU (None: every HU); the scissors' ``cut`` (``"erase"`` /
         ``"fill"``), ``outside`` and ``slab`` (slices each side of the one
-        shown, 0: all); ``island_click`` (``"keep"`` / ``"remove"``) and the
-        "remove small" button's ``min_voxels``.
+        shown; None, the "all slices" box: through every slice, as the older
+        0); ``island_click`` (``"keep"`` / ``"remove"``) and the "remove
+        small" button's ``min_voxels``.
 
     Attributes
     ----------

@@ -141,10 +141,15 @@ class EditTools:
         self._w_outside = ipw.Checkbox(value=False, description="outside", indent=False,
                                        layout=ipw.Layout(width="80px"))
         self._w_outside.add_class("ctkit-edit-scissors-outside")
-        self._w_depth = ipw.BoundedIntText(value=0, min=0, max=100_000, description="slab ±",
-                                           tooltip="slices each side of this one the cut reaches (0: all)",
+        # ticked: the cut goes through every slice (slab None) and the number, kept, is greyed
+        self._w_all = ipw.Checkbox(value=True, description="all slices", indent=False,
+                                   layout=ipw.Layout(width="90px"))
+        self._w_all.add_class("ctkit-edit-scissors-all")
+        self._w_depth = ipw.BoundedIntText(value=1, min=1, max=100_000, description="slab ±", disabled=True,
+                                           tooltip="slices each side of this one the cut reaches",
                                            layout=ipw.Layout(width="150px"))
         self._w_depth.add_class("ctkit-edit-scissors-depth")
+        self._w_all.observe(lambda ch: setattr(self._w_depth, "disabled", ch["new"]), names="value")
         # islands
         self._w_click = ipw.ToggleButtons(options=ISLAND_CLICKS, value="keep", description="click",
                                           tooltips=["keep the piece clicked, remove the label's others",
@@ -172,7 +177,7 @@ class EditTools:
             self._w_tool,
             flow([self._w_range_on, self._w_range_lo, to, self._w_range_hi]),
             flow([self._w_cut, self._w_outside]),
-            self._w_depth,
+            flow([self._w_depth, self._w_all]),
             flow([self._w_click]),
             flow([self._w_largest, self._w_small]),
             self._w_min,
@@ -184,13 +189,15 @@ class EditTools:
         on = bool(self._w_range_on.value)
         return {"tool": self._w_tool.value,
                 "hu_range": (float(self._w_range_lo.value), float(self._w_range_hi.value)) if on else None,
-                "cut": self._w_cut.value, "outside": bool(self._w_outside.value), "slab": int(self._w_depth.value),
+                "cut": self._w_cut.value, "outside": bool(self._w_outside.value),
+                "slab": None if self._w_all.value else int(self._w_depth.value),
                 "island_click": self._w_click.value, "min_voxels": int(self._w_min.value)}
 
     @staticmethod
-    def _check_tool_params(tool=None, hu_range=False, cut=None, outside=None, slab=None, island_click=None,
+    def _check_tool_params(tool=None, hu_range=False, cut=None, outside=None, slab=False, island_click=None,
                            min_voxels=None) -> dict:
-        """The tool parameters of ``set_params``, checked (``hu_range=False``: unchanged; None: off)."""
+        """The tool parameters of ``set_params``, checked (``hu_range`` or ``slab`` False: unchanged; None: off
+        or all slices; ``slab=0``, the older "all", is None)."""
         out = {}
         if tool is not None:
             out["tool"] = validate.choice(tool, "tool", TOOLS)
@@ -210,8 +217,10 @@ class EditTools:
             out["cut"] = validate.choice(cut, "cut", SCISSORS_MODES)
         if outside is not None:
             out["outside"] = validate.boolean(outside, "outside")
-        if slab is not None:
-            out["slab"] = validate.integer(slab, "slab", lo=0, remedy="slices each side of the one shown; 0: all")
+        if slab is not False:
+            if slab is not None:
+                slab = validate.integer(slab, "slab", lo=0, remedy="slices each side of the one shown; None: all")
+            out["slab"] = slab or None
         if island_click is not None:
             out["island_click"] = validate.choice(island_click, "island_click", ISLAND_CLICKS)
         if min_voxels is not None:
@@ -226,7 +235,11 @@ class EditTools:
             self._w_range_on.value = p["hu_range"] is not None
             if p["hu_range"] is not None:
                 self._w_range_lo.value, self._w_range_hi.value = p["hu_range"]
-        for key, w in (("cut", self._w_cut), ("outside", self._w_outside), ("slab", self._w_depth),
+        if "slab" in p:  # None: the box ticked, the number kept
+            self._w_all.value = p["slab"] is None
+            if p["slab"] is not None:
+                self._w_depth.value = p["slab"]
+        for key, w in (("cut", self._w_cut), ("outside", self._w_outside),
                        ("island_click", self._w_click), ("min_voxels", self._w_min)):
             if key in p:
                 w.value = p[key]
@@ -250,12 +263,12 @@ class EditTools:
             self.log.erase(center_mm=center, radius_mm=tool["radius_mm"], plane=tool["plane"])
 
     # -- the tools, from code ---------------------------------------------------------------------
-    def scissors(self, outline_mm, *, cut=None, outside=None, slab=None) -> None:
+    def scissors(self, outline_mm, *, cut=None, outside=None, slab=False) -> None:
         """Cut along the outline ``outline_mm`` ((n, 3) world mm, drawn on the plane shown): one undoable change.
 
         ``cut`` (``"erase"`` / ``"fill"`` with the widget's label),
-        ``outside`` and ``slab`` (slices each side of the one shown, 0 = all)
-        default to the widget's controls.
+        ``outside`` and ``slab`` (slices each side of the one shown; None:
+        through every slice) default to the widget's controls.
 
         Raises
         ------

@@ -52,7 +52,7 @@ def test_params_round_trip(widget):
     p = widget.get_params()
     assert p == {"label": 2, "radius_mm": 2.0, "mode": "paint", "brush": "disc", "plane": "axial", "index": 4,
                  "window": (400.0, 1800.0), "opacity": 0.45, "tool": "brush", "hu_range": None, "cut": "erase",
-                 "outside": False, "slab": 0, "island_click": "keep", "min_voxels": 100}
+                 "outside": False, "slab": None, "island_click": "keep", "min_voxels": 100}
     widget.set_params(label=5, radius_mm=3.5, mode="erase", brush="ball", plane="coronal", window=(40, 400),
                       opacity=0.7, tool="scissors", hu_range=(200, 1500), cut="fill", outside=True, slab=2,
                       island_click="remove", min_voxels=7)
@@ -385,6 +385,39 @@ def test_3d_view_of_the_label_follows_the_edits(widget):
     widget.undo()
     widget.undo()
     assert widget.last_update["triangles"] == 0 and "no voxel" in control(widget, "ctkit-edit-3d-info").value
+
+
+def test_scissors_all_slices_box_and_no_magic_zero():
+    """"all slices" ticked is slab None (the cut goes through every slice) and greys the slab number, which keeps
+    its value; unticked, the number is the slab; the older slab=0 still means every slice."""
+    w = _ones_widget(tool="scissors")
+    square = [(10.0, 12.0), (10.0, 20.0), (18.0, 20.0), (18.0, 12.0)]  # 9 x 9 voxel centres a slice
+    try:
+        box, depth = control(w, "ctkit-edit-scissors-all"), control(w, "ctkit-edit-scissors-depth")
+        assert box.value and depth.disabled and w.get_params()["slab"] is None
+        box.value = False  # unticked by the user: the number as it stands is the slab
+        assert not depth.disabled and w.get_params()["slab"] == depth.value == 1
+        depth.value = 2
+        box.value = True  # ticked again: every slice, the number greyed and kept
+        assert depth.disabled and depth.value == 2 and w.get_params()["slab"] is None
+        w.scissors_pixels(square)
+        assert [int(s.sum()) for s in arr(w.result)] == [SIZE[0] * SIZE[1] - 81] * SIZE[2]
+        assert w.log.steps[-1]["params"].get("slab") is None
+        w.undo()
+        w.set_params(slab=1)  # from code: the box follows
+        assert not box.value and not depth.disabled and depth.value == 1
+        w.scissors_pixels(square)
+        assert w.log.steps[-1]["params"]["slab"] == [3, 5]
+        assert [int(s.sum()) for s in arr(w.result)] == [SIZE[0] * SIZE[1]] * 3 + [SIZE[0] * SIZE[1] - 81] * 3 \
+            + [SIZE[0] * SIZE[1]] * 3
+        for every in (None, 0):  # None, and the older 0: every slice, the number kept
+            w.set_params(slab=every)
+            assert box.value and depth.disabled and depth.value == 1 and w.get_params()["slab"] is None
+        for slab in (None, 3):  # both states survive get_params -> set_params
+            w.set_params(slab=slab)
+            assert round_trip(_ones_widget(), w.get_params())["slab"] == slab
+    finally:
+        w.close()
 
 
 def test_bad_tool_parameters_raise(widget):
