@@ -52,7 +52,7 @@ _SCALARS = {
 _FE_KEYS = ("axis", "strain", "slab_mm", "supports")
 _VIEW_KEYS = CLIP_KEYS + ("color_by",)
 _DEFAULTS = {"calibration": "nominal", "slope": 0.001, "intercept": 0.0, "density": "qct", "phantom": None,
-             "law": "morgan2003_vertebra", "method": "E-integral", "n_bins": 0, "axis": "z",
+             "law": "morgan2003_vertebra", "method": "E-integral", "n_bins": None, "axis": "z",
              "strain": PARAMS["fe"]["strain"].default, "slab_mm": 1.0, "supports": "frictionless", "color_by": "E", "clip_axis": "y", "clip_position": 0.5,
              "clip_mode": "crinkle", "clip_invert": False}
 
@@ -115,8 +115,9 @@ class MaterialWidget(JobWidget, CutView, PipelineParams):
     law : str
         A preset of :data:`ctkit.material.LAWS`.
     method : {"E-integral", "HU-mean", "density-mean"}
-    n_bins : int
-        Group the moduli into this many materials (0: one modulus per element).
+    n_bins : int, optional
+        Group the moduli into this many materials; None (the "one per
+        element" box, as the older 0): each element keeps its own modulus.
     n_samples : int, optional
         Points per element for :func:`~ctkit.material.map_material` (default its own).
     axis : {"x", "y", "z"}
@@ -173,7 +174,7 @@ class MaterialWidget(JobWidget, CutView, PipelineParams):
 
     def __init__(self, mesh, ct_image, *, calibration: str = "nominal", slope: float = 0.001,
                  intercept: float = 0.0, density: str = "qct", phantom=None, law: str = "morgan2003_vertebra",
-                 method: str = "E-integral", n_bins: int = 0, n_samples: int | None = None, axis: str = "z",
+                 method: str = "E-integral", n_bins: int | None = None, n_samples: int | None = None, axis: str = "z",
                  strain: float = PARAMS["fe"]["strain"].default, slab_mm: float = PARAMS["fe"]["band_mm"].default,
                  supports: str = PARAMS["fe"]["supports"].default,
                  color_by: str = "E", clip_axis: str = "y", clip_position: float = 0.5, clip_mode: str = "crinkle",
@@ -230,8 +231,8 @@ class MaterialWidget(JobWidget, CutView, PipelineParams):
                                 layout=wide),
             "method": ipw.Dropdown(options=METHODS, value="E-integral", description="element E", style=st,
                                    layout=wide),
-            "n_bins": ipw.BoundedIntText(value=0, min=0, max=10000, description="materials (0: all)", style=st,
-                                         layout=wide),
+            "n_bins": ipw.BoundedIntText(value=10, min=1, max=10000, description="materials", style=st,
+                                         layout=ipw.Layout(width="200px")),
             "axis": ipw.ToggleButtons(options=("x", "y", "z"), value="z", description="load axis", style=st),
             "strain": ipw.BoundedFloatText(value=0.001, min=1e-6, max=0.5, step=0.001, description="strain",
                                            style=st, layout=wide),
@@ -246,6 +247,13 @@ class MaterialWidget(JobWidget, CutView, PipelineParams):
         self._cut = CutControls(prefix="material", style=st)
         self._w.update(self._cut.controls)
         self._wire_controls("material")
+        # ticked: no binning (n_bins None), the count greyed and kept; unticked: the count in the entry
+        self._w_per_element = classed(ipw.Checkbox(value=True, description="one per element", indent=False,
+                                                   tooltip="each element keeps its own modulus; untick to group "
+                                                   "the moduli into the number of materials given",
+                                                   layout=ipw.Layout(width="118px")), "ctkit-material-per-element")
+        self._w_per_element.observe(lambda ch: self._on_control("n_bins", {"new": None if ch["new"] else
+                                                                           self._w["n_bins"].value}), names="value")
         self._job_controls(ipw, "material", run="Run compression test", run_width="200px", progress_width="180px")
         self._w_cancel = classed(ipw.Button(description="Cancel", icon="stop", disabled=True,
                                             layout=ipw.Layout(width="90px")), "ctkit-material-cancel")
@@ -264,7 +272,8 @@ class MaterialWidget(JobWidget, CutView, PipelineParams):
         self._scene.on_error = self._show_error
 
         mat_box = ipw.VBox([self._w["calibration"], self._w["slope"], self._w["intercept"], self._w["density"],
-                            self._w["phantom"], self._w["law"], self._w["method"], self._w["n_bins"]])
+                            self._w["phantom"], self._w["law"], self._w["method"],
+                            flow([self._w["n_bins"], self._w_per_element])])
         fe_box = ipw.VBox([self._w["axis"], self._w["strain"], self._w["slab_mm"], self._w["supports"],
                            flow([self._w_run, self._w_cancel, self._w_progress]), self._w_stiffness])
         view_box = ipw.VBox([self._w["color_by"], self._cut.box])
@@ -287,9 +296,9 @@ class MaterialWidget(JobWidget, CutView, PipelineParams):
         Keys: ``material__slope``, ``material__intercept`` and
         ``material__density`` (the calibration in use: the nominal line, the
         linear one or the phantom's fit), ``material__law``,
-        ``material__method``, ``material__n_bins`` and ``material__gap`` (0:
-        the widget bins by count only), and the test's ``fe__axis``,
-        ``fe__strain``, ``fe__band_mm`` (the widget's ``slab_mm``),
+        ``material__method``, ``material__n_bins`` (None: one modulus per
+        element) and ``material__gap`` (0: the widget bins by count only),
+        and the test's ``fe__axis``, ``fe__strain``, ``fe__band_mm`` (the widget's ``slab_mm``),
         ``fe__supports``, ``fe__contact`` (``"endplate"``), ``fe__threads``
         and ``fe__timeout`` (s; left out when None). :meth:`to_toml` writes
         them as a file ``ctkit run`` accepts.
@@ -298,7 +307,7 @@ class MaterialWidget(JobWidget, CutView, PipelineParams):
         cal = self._calibration(p)
         out = {"material__law": p["law"], "material__method": p["method"], "material__slope": float(cal.slope),
                "material__intercept": float(cal.intercept), "material__density": cal.density,
-               "material__n_bins": int(p["n_bins"]), "material__gap": 0.0,
+               "material__n_bins": p["n_bins"], "material__gap": 0.0,
                "fe__axis": p["axis"], "fe__strain": float(p["strain"]), "fe__band_mm": float(p["slab_mm"]),
                "fe__supports": p["supports"], "fe__contact": "endplate", "fe__threads": self.threads}
         if self.timeout is not None:
@@ -403,8 +412,8 @@ class MaterialWidget(JobWidget, CutView, PipelineParams):
             return check_choice(value, key, tuple(LAWS))
         if key == "method":
             return check_choice(value, key, METHODS)
-        if key == "n_bins":
-            return check_whole(value, key, 0, 10000)
+        if key == "n_bins":  # None or the older 0: one modulus per element
+            return None if value is None else check_whole(value, key, 0, 10000) or None
         if key == "axis":
             return check_choice(value, key, ("x", "y", "z"))
         if key == "strain":
@@ -680,6 +689,12 @@ class MaterialWidget(JobWidget, CutView, PipelineParams):
             if key in CLIP_KEYS:
                 continue
             v = p[key]
+            if key == "n_bins":  # None: the box ticked, the count kept and greyed
+                self._w_per_element.value = v is None
+                w.disabled = v is None
+                if v is not None:
+                    w.value = v
+                continue
             w.value = _phantom_text(v) if key == "phantom" else v
         c = p["calibration"]
         self._w["slope"].disabled = self._w["intercept"].disabled = c != "linear"

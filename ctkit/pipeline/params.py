@@ -177,8 +177,8 @@ PARAMS: dict[str, dict[str, Param]] = {
         "density": Param("qct", "choice", "density the calibration gives", choices=("qct", "ash", "apparent")),
         "gap": Param(250.0, "float", "bin moduli into materials this far apart, MPa (Bonemat's gap value; "
                      "0: one modulus per element)", lo=0),
-        "n_bins": Param(0, "int", "group the moduli into this many materials by count instead of by gap "
-                        "(0: by gap)", lo=0),
+        "n_bins": Param(None, "int", "group the moduli into this many materials by count instead of by gap "
+                        "(default: by gap; 0, the older value, too)", lo=0),
     },
     "fe": {
         "enabled": Param(True, "bool", "run the compression test (needs CalculiX' ccx)"),

@@ -12,6 +12,7 @@ from ctkit.errors import CTKitError, InputError, ParameterError
 from ctkit.fe import SolveCancelled
 from ctkit.material import LAWS, Calibration, convert_density, map_material
 from ctkit.mesh import orient_elements
+from ctkit.pipeline import validate_params
 from widgets.material import MaterialWidget
 
 from ._helpers import changed, control, mime, round_trip
@@ -52,7 +53,7 @@ def test_params_round_trip_observers_and_the_moduli():
     try:
         p, v = w.get_params(), w.get_view()
         assert (v["calibration"], p["material__law"], p["material__method"], p["material__n_bins"], v["color_by"]) == \
-            ("nominal", "morgan2003_vertebra", "E-integral", 0, "E")
+            ("nominal", "morgan2003_vertebra", "E-integral", None, "E")
         assert (p["material__slope"], p["material__intercept"], p["material__density"]) == (0.001, 0.0, "qct")
         assert w.state == "idle" and w.fe_stale  # no solve in the constructor
         seen = []
@@ -68,7 +69,7 @@ def test_params_round_trip_observers_and_the_moduli():
             "fe__contact": "endplate", "fe__threads": None, "fe__timeout": 600.0}
         assert w.get_view() == {"calibration": "linear", "phantom": None, "color_by": "density", "clip_axis": "z",
                                 "clip_position": 0.3, "clip_mode": "exact", "clip_invert": True}
-        assert len(seen) == 1 and seen[0]["new"]["n_bins"] == 4 and seen[0]["old"]["n_bins"] == 0
+        assert len(seen) == 1 and seen[0]["new"]["n_bins"] == 4 and seen[0]["old"]["n_bins"] is None
         ref = map_material(prism(), ct(), calibration=Calibration.linear(0.0008, 0.01, "apparent"),
                            law="morgan2003_pooled", method="HU-mean", n_bins=4)
         for name in ("HU", "density", "E", "E_element", "material"):
@@ -90,6 +91,38 @@ def test_params_round_trip_observers_and_the_moduli():
             w.set_params(material__gap=250.0, material__n_bins=0)
         with pytest.raises(ParameterError, match="fe__contact='endplate'"):
             w.set_params(fe__contact="slab")
+    finally:
+        w.close()
+
+
+def test_one_per_element_box_and_no_magic_zero():
+    """"one per element" ticked is n_bins None (every element keeps its modulus) and greys the count, which keeps
+    its value; unticked, the count bins the moduli; the older n_bins=0 still means one per element."""
+    w = MaterialWidget(prism(), ct(), view_size=VIEW)
+    try:
+        box, count = control(w, "ctkit-material-per-element"), control(w, "ctkit-material-n-bins")
+        own = map_material(prism(), ct(), calibration=Calibration.nominal(), law="morgan2003_vertebra").cell_data["E"]
+        assert box.value and count.disabled and w.get_params()["material__n_bins"] is None
+        np.testing.assert_allclose(w.result.cell_data["E"], own)  # each element its own modulus
+        assert len(np.unique(own)) > 3 and "material_E" not in w.result.field_data
+        box.value = False  # unticked by the user: the count as it stands bins the moduli
+        assert not count.disabled and w.get_params()["material__n_bins"] == count.value
+        count.value = 3
+        assert w.get_params()["material__n_bins"] == 3 and len(w.result.field_data["material_E"]) == 3
+        box.value = True  # ticked again: one modulus per element, the count greyed and kept
+        assert count.disabled and count.value == 3 and w.get_params()["material__n_bins"] is None
+        np.testing.assert_allclose(w.result.cell_data["E"], own)
+        w.set_params(material__n_bins=2)  # from code: the box follows
+        assert not box.value and not count.disabled and count.value == 2
+        for every in (None, 0):  # None, and the older 0: one per element, the count kept
+            w.set_params(n_bins=every)
+            assert box.value and count.disabled and count.value == 2 and w.get_params()["material__n_bins"] is None
+        for n_bins in (None, 4):  # both states survive get_params -> set_params and reach the pipeline's spec
+            w.set_params(n_bins=n_bins)
+            p = w.get_params()
+            assert round_trip(MaterialWidget(prism(), ct(), view_size=(80, 60)), p) == p
+            assert validate_params({"material": {"n_bins": p["material__n_bins"], "gap": p["material__gap"]}}
+                                   )["material"]["n_bins"] == n_bins
     finally:
         w.close()
 

@@ -25,7 +25,7 @@ from widgets.snake import SnakeWidget
 from widgets.surface import SurfaceWidget
 from widgets.threshold import ThresholdWidget
 
-from ._helpers import has_class
+from ._helpers import control, has_class
 
 pv.OFF_SCREEN = True
 
@@ -120,6 +120,10 @@ def test_material_widget_moduli_as_ctkit_run(ct_file, tmp_path, capsys, mesh_cac
         capsys.readouterr()
         got = pv.read(tmp_path / "run" / "mesh.vtu")
         np.testing.assert_allclose(np.sort(np.asarray(got.cell_data["E"])), np.sort(want), rtol=1e-6)
+        control(w, "ctkit-material-per-element").value = True  # one modulus per element: n_bins None, gap 0
+        assert w.get_params()["material__n_bins"] is None and len(np.unique(w.result.cell_data["E"])) > 3
+        pl.set_params(**w.get_params()).run(until="material")
+        np.testing.assert_allclose(np.asarray(pl.outputs()["mesh"].cell_data["E"]), w.result.cell_data["E"])
     finally:
         w.close()
 
@@ -175,8 +179,8 @@ def test_one_default_per_parameter():
     assert (mat["strain"].default, mat["slab_mm"].default, mat["supports"].default) == \
         (fe["strain"].default, fe["band_mm"].default, fe["supports"].default)
     assert (mat["law"].default, mat["method"].default, mat["slope"].default, mat["intercept"].default,
-            mat["density"].default) == tuple(PARAMS["material"][k].default
-                                             for k in ("law", "method", "slope", "intercept", "density"))
+            mat["density"].default, mat["n_bins"].default) == tuple(
+        PARAMS["material"][k].default for k in ("law", "method", "slope", "intercept", "density", "n_bins"))
     mesh = inspect.signature(MeshWidget).parameters
     assert (mesh["quality"].default, mesh["engine"].default) == \
         (PARAMS["mesh"]["quality"].default, PARAMS["mesh"]["engine"].default)
