@@ -251,7 +251,7 @@ class MaterialWidget(JobWidget, CutView, PipelineParams):
         self._w_per_element = classed(ipw.Checkbox(value=True, description="one per element", indent=False,
                                                    tooltip="each element keeps its own modulus; untick to group "
                                                    "the moduli into the number of materials given",
-                                                   layout=ipw.Layout(width="118px")), "ctkit-material-per-element")
+                                                   layout=ipw.Layout(width="140px")), "ctkit-material-per-element")
         self._w_per_element.observe(lambda ch: self._on_control("n_bins", {"new": None if ch["new"] else
                                                                            self._w["n_bins"].value}), names="value")
         self._job_controls(ipw, "material", run="Run compression test", run_width="200px", progress_width="180px")
