@@ -33,16 +33,16 @@ How it works
    and the vertebra below takes the inferior articular processes of the one
    above by the shorter path through that contact. With ``facet_cut`` a plane
    is fitted to the middle of each disc between two consecutive seeded bones
-   of the chain and continued through the posterior elements and sideways
-   (:mod:`ctkit.segment.intervertebral`: the facet joints lie behind their
-   disc, at about its level, the upper vertebra's inferior processes reaching
-   down past it: beyond the disc the plane is lowered by ``facet_offset_mm``,
-   and its normal leans halfway towards its neighbouring discs' normals: a
-   wedge-shaped disc's own tilt, continued backwards, would climb into an arch);
-   the bone of the two labels on that plane beyond
-   the disc costs as much as a clear joint space (at a chain's end with a
-   background seed beyond it, the background's bone on the plane too: it
-   continues the chain past that end), and the competition runs once more.
+   and continued through the posterior elements and sideways
+   (:mod:`ctkit.segment.intervertebral`: beyond the disc it is lowered by
+   ``facet_offset_mm``, the upper vertebra's inferior processes reaching down
+   past it, and its normal leans halfway towards its neighbouring discs');
+   the two labels' bone on it beyond the disc costs as much as a clear joint
+   space (at a chain's end with a background seed beyond it, the background's
+   bone too), and the competition runs once more. The joints themselves are
+   oblique, near-sagittal: around the plane, the bone reached along the axis
+   from one vertebra only (descending from the upper one's arch, ascending
+   from the lower one's pedicles) is that vertebra's (``facet_overlap``).
 5. **Background.** Bone that belongs to no seeded label must go somewhere:
    ``label=0`` spheres seed it explicitly; with ``auto_background`` the bone
    one step beyond each end of a chain of seeds (the next vertebra of a
@@ -75,6 +75,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -98,7 +99,8 @@ from ._common import (
 from .bonegraph import fill_slice_holes, sheetness, sheetness_at
 from .geodesic import geodesic_labels
 from .intervertebral import (
-    DiscPlane, beyond_plane, chain_order, clear_of_body, disc_planes, end_planes, plane_barrier, smooth_normals,
+    DiscPlane, beyond_plane, chain_order, clear_of_body, disc_planes, end_planes, facet_overlap, plane_barrier,
+    smooth_normals,
 )
 
 __all__ = ["grow_from_seeds", "GrowReport", "fill_slice_holes", "sheetness"]
@@ -397,8 +399,9 @@ def grow_from_seeds(
         memory grow as its inverse cube).
     facet_cut : bool
         Continue the plane of each disc between consecutive seeded bones
-        through their posterior elements as a joint (see the notes): the
-        facet joints, which 2-3 mm voxels do not resolve, are cut there.
+        through their posterior elements as a joint, and give the bone of
+        each facet overlap to the vertebra it runs from along the axis (see
+        the notes): facet joints do not show at 2-3 mm voxels.
     facet_offset_mm : float
         Beyond its disc the cut lies this far (mm) below the disc's plane,
         towards the lower bone: a vertebra's inferior articular processes
@@ -575,8 +578,6 @@ def grow_from_seeds(
                     f"{where} lies in air ({cval:.0f} HU): there is no bone to grow from. Move the seed into the "
                     "bone (ctkit.convert.index_to_world converts a voxel index to mm)"
                 )
-            import warnings
-
             warnings.warn(
                 f"{where} holds no bone (the CT there averages {cval:.0f} HU, below lower_hu = {lower:g} HU: soft "
                 "tissue) and seeds nothing; move it into the bone or lower lower_hu",
@@ -692,9 +693,8 @@ def grow_from_seeds(
                     n_beyond += int(extra.size)
                     src_flat = np.concatenate([src_flat, extra])
                     src_lab = np.concatenate([src_lab, np.full(extra.size, -1, np.int32)])
-        # continued through the facets, each plane leans towards its neighbours (the column's axis, not one
-        # disc's wedge)
-        raised = planes and plane_barrier(nodes, bone.shape, h, node_label, node_cost, smooth_normals(planes),
+        smooth = smooth_normals(planes)  # through the facets each plane leans towards its neighbours (the column)
+        raised = planes and plane_barrier(nodes, bone.shape, h, node_label, node_cost, smooth,
                                           barrier_cost=barrier, background_ends=bg_ends, offset_mm=facet_drop)
         # the end plane is a joint too, for the end bone's own voxels (the background beyond it stays cheap: a
         # rib leaving the end vertebra there keeps its way to the far background)
@@ -707,6 +707,10 @@ def grow_from_seeds(
             del _dist
             node_label[node_label < 0] = 0
             coarse.ravel()[nodes] = node_label
+        if planes:  # the facet overlap's bone reached along the axis from one vertebra only is that vertebra's
+            pos, lab_ = facet_overlap(nodes, bone.shape, h, node_label, smooth, centres_mm, offset_mm=facet_drop)
+            free = src_label.ravel()[nodes[pos]] == 0  # seeds and painted voxels keep their label
+            coarse.ravel()[nodes[pos[free]]] = lab_[free]
     del node_label, node_cost
     stages["competition"] = time.perf_counter() - t0
     report_progress(0.75, "solid labels")
@@ -775,8 +779,6 @@ def grow_from_seeds(
         out[keep] = painted[keep]
     img = to_label_image(out, volume, dtype=out_dtype)
     for w in warnings_out:
-        import warnings
-
         warnings.warn(w, CTKitWarning, stacklevel=2)
     report_progress(1.0, "done")
     if not return_report:

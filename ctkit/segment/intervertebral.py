@@ -30,6 +30,18 @@ neighbours', which moved L5 to 1.20 mm and L4 to 0.76 mm at 3 mm). :func:`disc_p
 fits the planes; :func:`plane_barrier` makes the bone on each plane outside
 its disc as costly to cross as the disc itself, and a second competition then
 runs with those costs.
+
+A plane across the spine cannot follow the facet joints themselves: each is an
+oblique, near-sagittal surface, the upper vertebra's inferior articular process
+lying posterior-medial to the lower one's superior process over their overlap,
+so any plane gives one vertebra a piece of the other's process (on the
+development CT, L5 lost about 90 voxels of its inferior processes to S1 and
+took about 100 of L4's). :func:`facet_overlap` then assigns the overlap by how
+the bone runs: a process is continuous along the spine's axis with its own
+vertebra and meets the other only sideways, across the joint, so the bone of
+the overlap reached by descending from the upper vertebra's arch (steps within
+40 degrees of the axis) but not by ascending from the lower one's, or the
+reverse, is that vertebra's (L5 from 1.20 to 0.91 mm, L4 from 0.76 to 0.60 mm).
 """
 
 from __future__ import annotations
@@ -45,7 +57,8 @@ import numpy as np
 #: the preset seeds alike and, with seeds moved 3-6 mm, a worst case of 0.765, 0.814, 0.891 and 0.889.
 BODY_MARGIN_VOXELS = 2.0
 
-__all__ = ["DiscPlane", "disc_planes", "plane_barrier", "end_planes", "beyond_plane", "chain_order", "clear_of_body", "smooth_normals"]
+__all__ = ["DiscPlane", "disc_planes", "plane_barrier", "end_planes", "beyond_plane", "chain_order", "clear_of_body",
+           "smooth_normals", "facet_overlap"]
 
 
 @dataclass(frozen=True)
@@ -411,3 +424,139 @@ def smooth_normals(planes, weight: float = NEIGHBOUR_NORMAL_WEIGHT) -> list[Disc
         n /= np.linalg.norm(n)
         out.append(DiscPlane(p.lower, p.upper, p.point, n, p.radius_mm, p.n_voxels))
     return out
+
+
+#: Half-height of the facet overlap (:func:`facet_overlap`) around the lowered disc plane, as a fraction of the
+#: distance between the two seeds along the plane's normal (9-10 mm between lumbar vertebrae 35-40 mm apart). On
+#: the development CT of :func:`ctkit.data.lumbar_ct` (3 mm voxels; the only sweeps): fixed half-heights of 3,
+#: 4.5, 6, 9, 12 and 15 mm (cone 45 degrees, a first version starting from the first competition's labels) gave
+#: L5's mean surface distance 1.22, 1.21, 1.16, 0.92, 0.92 and 0.99 mm, L4's 0.77, 0.74, 0.68, 0.57, 0.58 and
+#: 0.61 mm; fractions 0.2, 0.25, 0.3 and 0.35 (cone 45) gave L5 1.00, 0.90, 0.90 and 0.92 mm; L3-T12 moved by
+#: 0.05 mm at most, for the better or within 0.01 mm. With seeds moved 3-6 mm the worst Dice is 0.881 with 0.25
+#: and 0.887 with 0.3 (cone 40).
+OVERLAP_FRACTION = 0.25
+#: Largest angle (degrees) between a step of :func:`facet_overlap`'s descent or ascent and the plane's normal.
+#: Below 45 degrees, so that on a grid whose axis is the normal two processes side by side (touching through
+#: edge-diagonal steps) stay apart. On the development CT (fraction 0.25) 40, 45 and 50 degrees give L5 0.91,
+#: 0.90 and 0.93 mm, L4 0.60, 0.57 and 0.61 mm; the first version at 9 mm gave L5 0.92, 0.92 and 0.99 mm with
+#: 35, 45 and 55 degrees.
+OVERLAP_CONE_DEG = 40.0
+
+
+def _neighbour_positions(nodes: np.ndarray, shape, at: np.ndarray, step) -> np.ndarray:
+    """Positions in ``nodes`` of the voxels one ``step`` (dz, dy, dx) from ``nodes[at]``; -1 where no voxel is."""
+    zyx = np.stack(np.unravel_index(nodes[at], shape), axis=1) + np.asarray(step)[None, :]
+    ok = np.all((zyx >= 0) & (zyx < np.asarray(shape)[None, :]), axis=1)
+    out = np.full(at.size, -1, np.int64)
+    if ok.any():
+        key = np.ravel_multi_index(tuple(zyx[ok].T), shape)
+        p = np.minimum(np.searchsorted(nodes, key), nodes.size - 1)
+        out[np.flatnonzero(ok)] = np.where(nodes[p] == key, p, -1)
+    return out
+
+
+def facet_overlap(nodes: np.ndarray, shape, spacing_zyx, node_label: np.ndarray, planes, centres_mm: dict, *,
+                  offset_mm: float = 0.0, fraction: float = OVERLAP_FRACTION, cone_deg: float = OVERLAP_CONE_DEG):
+    """The bone of each facet overlap reached along the spine's axis from one of its two vertebrae only.
+
+    Between two vertebrae the inferior articular processes of the upper one
+    hang down from its arch, posterior-medial to the superior articular
+    processes rising from the lower one's pedicles; the two touch along the
+    facet joints, oblique near-sagittal surfaces that a plane across the
+    spine cannot follow (and that do not show at 2-3 mm voxels). A process
+    is continuous along the axis with its own vertebra and meets the other
+    one only sideways, across the joint. So in the slab of the overlap (the
+    bone of the two labels within ``fraction`` times the distance between
+    their seeds of the plane lowered by ``offset_mm``, outside the disc's
+    radius plus one voxel, as :func:`plane_barrier`'s reach), each label's
+    bone just beyond the slab on its own side descends (the upper) or
+    ascends (the lower) through the slab's bone by steps within ``cone_deg``
+    of the plane's normal. A voxel reached by one of the two only is that
+    label's; a voxel reached by both (a process resting on the other's arch)
+    or by neither is left as it is.
+
+    Parameters
+    ----------
+    nodes : ndarray of int
+        Flat indices of the bone voxels (sorted) on a grid of ``shape``.
+    shape : (int, int, int)
+    spacing_zyx : (float, float, float)
+        Voxel size (mm).
+    node_label : ndarray of int
+        The competition's label of every node.
+    planes : list of DiscPlane
+        The planes through the facets (:func:`smooth_normals`); those with a
+        label 0 are skipped.
+    centres_mm : dict of int to ndarray (3,)
+        Seed centre (mm, z, y, x) of every label.
+    offset_mm : float
+        The drop of the plane beyond the disc, as in :func:`plane_barrier`.
+
+    Returns
+    -------
+    (ndarray of int, ndarray of int32)
+        Positions in ``nodes`` of the voxels whose label changes, and the
+        label each takes.
+
+    Examples
+    --------
+    Two processes side by side along z, touching sideways where they overlap
+    (z 6-12): one at x = 2 hanging down from label 2's bone above, one at
+    x = 3 rising from label 1's below; a competition gave the whole overlap
+    to label 1. The slab (plane z = 9, half-height 0.15 x 30 mm) is z 5-13,
+    and the upper process's part in it goes back to label 2:
+
+    >>> import numpy as np
+    >>> m = np.zeros((20, 3, 6), bool); m[6:18, 1, 2] = True; m[2:13, 1, 3] = True
+    >>> nodes = np.flatnonzero(m); z, _, x = np.unravel_index(nodes, m.shape)
+    >>> lab = np.where(z >= 13, 2, 1)
+    >>> pl = DiscPlane(1, 2, np.array([9.0, -30.0, 3.0]), np.array([1.0, 0, 0]), 5.0, 20)
+    >>> c = {1: np.array([-6.0, -30, 3]), 2: np.array([24.0, -30, 3])}
+    >>> pos, new = facet_overlap(nodes, m.shape, (1.0, 1.0, 1.0), lab, [pl], c, fraction=0.15)
+    >>> sorted({(int(x[p]), int(k)) for p, k in zip(pos, new)}), sorted(int(z[p]) for p in pos)
+    ([(2, 2)], [6, 7, 8, 9, 10, 11, 12])
+    """
+    h = np.asarray(spacing_zyx, float)
+    shape = tuple(int(v) for v in shape)
+    hb = float(h.max())
+    steps = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)])
+    unit = steps * h[None, :]
+    unit /= np.linalg.norm(unit, axis=1)[:, None]
+    pos_out, lab_out = [np.zeros(0, np.int64)], [np.zeros(0, np.int32)]
+    for pl in planes:
+        if pl.lower <= 0 or pl.upper <= 0 or pl.lower not in centres_mm or pl.upper not in centres_mm:
+            continue
+        n = np.asarray(pl.normal, float)
+        half = fraction * abs(float((np.asarray(centres_mm[pl.upper]) - np.asarray(centres_mm[pl.lower])) @ n))
+        mine = np.flatnonzero((node_label == pl.lower) | (node_label == pl.upper))  # only the two labels' bone
+        rel = np.stack(np.unravel_index(nodes[mine], shape), axis=1) * h[None, :] - pl.point[None, :]
+        rel = rel.astype(np.float32)
+        along = rel @ n.astype(np.float32)
+        r = np.linalg.norm(rel - along[:, None] * n[None, :].astype(np.float32), axis=1)
+        del rel
+        off = along + np.float32(offset_mm)  # 0 on the lowered plane
+        inner = (np.abs(off) <= half) & (r > pl.radius_mm + hb) & (r < 2.0 * pl.radius_mm + 50.0)
+        slab = mine[inner]
+        if slab.size == 0:
+            continue
+        got = {}
+        for lab, sign in ((pl.upper, -1.0), (pl.lower, 1.0)):  # the upper descends, the lower ascends
+            reached = np.zeros(nodes.size, bool)
+            reached[mine[(node_label[mine] == lab) & (-sign * off > half) & (-sign * off <= half + 2.0 * hb)]] = True
+            cone = np.flatnonzero(unit @ (sign * n) >= np.cos(np.radians(cone_deg)))
+            # a slab voxel is reached from a reached neighbour one step against the direction of travel
+            nb = np.stack([_neighbour_positions(nodes, shape, slab, -steps[c]) for c in cone])
+            has = nb >= 0
+            inside = np.zeros(slab.size, bool)
+            while True:
+                now = (has & reached[np.where(has, nb, 0)]).any(axis=0) & ~inside
+                if not now.any():
+                    break
+                inside |= now
+                reached[slab[now]] = True
+            got[lab] = inside
+        for lab, only in ((pl.upper, got[pl.upper] & ~got[pl.lower]), (pl.lower, got[pl.lower] & ~got[pl.upper])):
+            only &= node_label[slab] != lab
+            pos_out.append(slab[only])
+            lab_out.append(np.full(int(only.sum()), lab, np.int32))
+    return np.concatenate(pos_out), np.concatenate(lab_out)

@@ -398,3 +398,41 @@ def test_body_reach_cuts_a_long_rib_at_half_the_labels_reach_and_keeps_a_short_p
         assert (rib[..., x < tip - 2] == 2).all() and (rib[..., x > tip + 2] == 0).all(), (kw, reach)
         assert (L[15:17, 9:11, 52:60] == 2).all()  # the short process stays
         assert (L[12:20, 4:16, 60:70] == 2).all() and (L[2:10, 4:16, 60:70] == 1).all()
+
+
+def _overlap_phantom():
+    """Two 'vertebrae' along z whose articular processes overlap side by side, touching sideways (1 mm voxels).
+
+    The lower one's superior processes (x 4-6 and 17-19) rise from its pedicles to z 14, the upper one's
+    inferior processes (x 7-9 and 14-16, medial) hang down from its lamina to z 9: the disc's middle plane is
+    z = 14, its plane lowered by 3 mm (z = 11) cuts both processes.
+    """
+    a = np.full((30, 26, 24), -100, np.int16)  # z, y (0 posterior), x
+    a[2:12, 10:22, 4:20] = 400
+    a[16:26, 10:22, 4:20] = 400
+    a[12:16, 10:22, 4:20] = 50
+    for xs in (slice(4, 7), slice(17, 20)):
+        a[6:9, 4:10, xs] = 400  # pedicles of the lower vertebra
+        a[6:15, 4:7, xs] = 400  # its superior articular processes
+    for xs in (slice(7, 10), slice(14, 17)):
+        a[23:26, 4:10, xs] = 400  # pedicles of the upper vertebra
+        a[9:26, 4:7, xs] = 400  # its inferior articular processes
+    a[20:26, 4:7, 7:17] = 400  # its lamina
+    return array_to_image(a)
+
+
+def test_facet_overlap_gives_each_process_side_by_side_to_its_own_vertebra(monkeypatch):
+    import ctkit.segment.grow as grow_module
+
+    seeds = [Sphere((12.0, 16.0, 7.0), 2.0, 1), Sphere((12.0, 16.0, 21.0), 2.0, 2)]
+    kw = dict(work_spacing_mm=1.0, auto_background=False)
+    lab = sitk.GetArrayFromImage(grow_from_seeds(_overlap_phantom(), seeds, **kw))
+    for xs in (slice(4, 7), slice(17, 20)):
+        assert (lab[6:15, 4:7, xs] == 1).all()
+    for xs in (slice(7, 10), slice(14, 17)):
+        assert (lab[9:26, 4:7, xs] == 2).all()
+    assert (lab[2:12, 10:22, 4:20] == 1).all() and (lab[16:26, 10:22, 4:20] == 2).all()
+    # the lowered plane alone cuts both processes at z = 11: the tips below and above it change sides
+    monkeypatch.setattr(grow_module, "facet_overlap", lambda *a, **k: (np.zeros(0, np.int64), np.zeros(0, np.int32)))
+    lab0 = sitk.GetArrayFromImage(grow_from_seeds(_overlap_phantom(), seeds, **kw))
+    assert (lab0[9:11, 4:7, 7:10] == 1).all() and (lab0[11:15, 4:7, 4:7] == 2).all()
