@@ -431,8 +431,8 @@ def smooth_normals(planes, weight: float = NEIGHBOUR_NORMAL_WEIGHT) -> list[Disc
 #: the development CT of :func:`ctkit.data.lumbar_ct` (3 mm voxels; the only sweeps): fixed half-heights of 3,
 #: 4.5, 6, 9, 12 and 15 mm (cone 45 degrees, a first version starting from the first competition's labels) gave
 #: L5's mean surface distance 1.22, 1.21, 1.16, 0.92, 0.92 and 0.99 mm, L4's 0.77, 0.74, 0.68, 0.57, 0.58 and
-#: 0.61 mm; fractions 0.2, 0.25, 0.3 and 0.35 (cone 45) gave L5 1.00, 0.90, 0.90 and 0.92 mm; L3-T12 moved by
-#: 0.05 mm at most, for the better or within 0.01 mm. With seeds moved 3-6 mm the worst Dice is 0.881 with 0.25
+#: 0.61 mm; fractions 0.2, 0.25, 0.3 and 0.35 (cone 45) gave L5 1.00, 0.90, 0.90 and 0.92 mm. With 0.25 (cone 40)
+#: L3-T12 move by 0.11 mm at most, all for the better. With seeds moved 3-6 mm the worst Dice is 0.881 with 0.25
 #: and 0.887 with 0.3 (cone 40).
 OVERLAP_FRACTION = 0.25
 #: Largest angle (degrees) between a step of :func:`facet_overlap`'s descent or ascent and the plane's normal.

@@ -193,9 +193,9 @@ def test_real_lumbar_ct_every_vertebra_separated():
         d, sd = dice(a, b), surface_distance(a, b).mean
         vol = (L == k).sum() / (R == data.REFERENCE_LABELS[name]).sum()
         scores.append(d)
-        # measured 0.884-0.941 Dice, 0.63-1.20 mm, volume -2 % to +7 % (T12, with body_reach, keeps less of the
-        # 12th ribs' heads): a regression guard
-        assert d > 0.86 and sd < 1.5 and 0.93 < vol < 1.15, (name, d, sd, vol)
+        # measured 0.904-0.948 Dice, 0.59-0.91 mm, volume -1 % to +7 % (T12, with body_reach, keeps less of the
+        # 12th ribs' heads; L5 at 1.20 mm before facet_overlap): a regression guard
+        assert d > 0.88 and sd < 1.1 and 0.93 < vol < 1.15, (name, d, sd, vol)
     assert np.mean(scores) > 0.9
 
 
