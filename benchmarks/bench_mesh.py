@@ -19,7 +19,10 @@ machine is shared, so the load average is printed with the figures.
 
 The Gmsh engine (``engine="gmsh"``: the surface remeshed at the edge length and
 filled by HXT, Netgen optimisation) runs on the same surface in the same run,
-at 1.0 mm and at fTetWild's default element count. Then both engines mesh the
+at 1.0 mm and at fTetWild's default element count (h scaled from the 1.0 mm run by
+(n / n)^(1/3) towards the defaults' first count + 7 %), each run as often as
+the defaults and interleaved with them; CPU is the mesher worker's CPU time over its
+threads, the fairer ratio when other jobs load the machine. Then both engines mesh the
 two-vertebrae + disc phantom at its default facet gap (three conformal parts
 made by :func:`ctkit.surface.label_surfaces`, the one-voxel background pockets
 between touching labels closed so that they share single interface sheets;
@@ -33,6 +36,7 @@ each format, and meshes a ~50k-element mesh to report its memory.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import resource
 import sys
@@ -130,7 +134,8 @@ def run_case(label, surf, quality, kwargs):
                 min_face=s["min_face_angle"], max_ar=s["max_aspect_ratio"], t=info["seconds"],
                 t_ftw=info["gmsh_seconds" if gm else "ftetwild_seconds"],
                 cpu=info["gmsh_cpu_seconds" if gm else "ftetwild_cpu_seconds"], mem=info["peak_memory_mb"],
-                dev=max(d1, d2), edge=info["edge_length_mm"], eps=info.get("epsilon_mm", float("nan")), mesh=mesh)
+                dev=max(d1, d2), edge=info["edge_length_mm"], eps=info.get("epsilon_mm", float("nan")), mesh=mesh,
+                phases=info.get("gmsh_phases", {}))
 
 
 TWO_REDUCTION = 0.7  # the multi-label surface decimated as the vertebra's is (about 40k triangles)
@@ -279,23 +284,34 @@ def main(argv=None) -> int:
     if args.engines:
         cases = cases[:2]
     have_gmsh = gmsh_version() is not None
+    gmsh_10 = ("Gmsh (HXT + Netgen), h 1.0 mm", "gmsh", dict(edge_length=1.0))
     if have_gmsh:
-        cases += [
-            ("Gmsh (HXT + Netgen), h 1.0 mm", "gmsh", dict(edge_length=1.0)),
-            ("Gmsh (HXT + Netgen), h 1.2 mm", "gmsh", dict(edge_length=1.2)),
-        ]
+        cases.append(gmsh_10)
     else:
         print("Gmsh rows left out: the [gmsh] extra is not installed")
     runs: dict[str, list] = {}
-    order = [c for c in cases]
-    # the defaults and the fast preset again, interleaved, so that both see the same load
-    for _ in range(max(args.repeats, 1) - 1):
-        order += [cases[0], cases[1]]
-    for label, quality, kw in order:
-        r = run_case(label, surf, quality, kw)
-        runs.setdefault(label, []).append(r)
-        print(f"  done {label}: {r['n']} elements in {r['t']:.1f} s, fTetWild CPU {r['cpu']:.1f} s ({load()})",
-              flush=True)
+
+    def run_all(order):
+        for label, quality, kw in order:
+            r = run_case(label, surf, quality, kw)
+            runs.setdefault(label, []).append(r)
+            ph = ", ".join(f"{k.replace('_seconds', '')} {v:.2f} s" for k, v in r["phases"].items())
+            print(f"  done {label}: {r['n']} elements in {r['t']:.1f} s, mesher CPU {r['cpu']:.1f} s"
+                  f"{f' (Gmsh: {ph})' if ph else ''} ({load()})", flush=True)
+
+    run_all(cases)
+    again = [cases[0], cases[1]]
+    if have_gmsh:
+        # Gmsh at the defaults' element count: h scaled by (n / n)^(1/3) from the 1.0 mm run towards the
+        # defaults' first count + 7 % (fTetWild's run-to-run spread), rounded down to 0.01 mm
+        n_def = 1.07 * runs[cases[0][0]][0]["n"]
+        h = math.floor(100.0 * (runs[gmsh_10[0]][0]["n"] / n_def) ** (1.0 / 3.0)) / 100.0
+        matched = (f"Gmsh, h {h:.2f} mm (defaults' count)", "gmsh", dict(edge_length=h))
+        cases.append(matched)
+        run_all([matched])
+        again += [gmsh_10, matched]
+    # the defaults, the fast preset and Gmsh again, interleaved, so that they see the same load
+    run_all(again * (max(args.repeats, 1) - 1))
     rows = []
     for label, _, _ in cases:
         rs = runs[label]
@@ -306,16 +322,27 @@ def main(argv=None) -> int:
         r["n_range"] = (min(x["n"] for x in rs), max(x["n"] for x in rs))
         r["warn_max"] = max(x["warn"] for x in rs)
         r["err_max"] = max(x["err"] for x in rs)
+        worst = max(rs, key=lambda x: (x["err"], x["warn"]))  # the table shows each setting's worst run
+        for k in ("warn", "warn_pct", "err", "err_pct"):
+            r[k] = worst[k]
+        r["min_dih"], r["min_face"] = min(x["min_dih"] for x in rs), min(x["min_face"] for x in rs)
+        r["max_ar"], r["dev"] = max(x["max_ar"] for x in rs), max(x["dev"] for x in rs)
         rows.append(r)
     table(rows, rows[0])
-    print(f"(elements/warnings/quality of the first run; time = median wall time of tetrahedralize incl. worker "
-          f"start and checks; CPU = fTetWild's CPU time over its threads, less sensitive to the other jobs on "
-          f"this machine; dev = largest boundary/input distance both ways, mm; {load()})")
-    for r in rows[:2]:
+    print(f"(elements of the first run, the range below; warnings, errors and quality the worst of the runs; "
+          f"time = median wall time of tetrahedralize incl. worker "
+          f"start and checks; CPU = median CPU time of the mesher's worker process over its threads (fTetWild or "
+          f"Gmsh, incl. the worker's imports), less sensitive to the other jobs on this machine; dev = largest "
+          f"boundary/input distance both ways, mm; {load()})")
+    for r in rows:
         if r["runs"] > 1:
             walls = ", ".join(f"{x['t']:.1f}" for x in runs[r["label"]])
+            cpus = ", ".join(f"{x['cpu']:.1f}" for x in runs[r["label"]])
+            warns = ", ".join(str(x["warn"]) for x in runs[r["label"]])
+            dihs = ", ".join(f"{x['min_dih']:.1f}" for x in runs[r["label"]])
             print(f"  {r['label']}: {r['runs']} runs, elements {r['n_range'][0]}..{r['n_range'][1]}, "
-                  f"warnings up to {r['warn_max']}, errors up to {r['err_max']}, wall {walls} s")
+                  f"warnings {warns}, errors up to {r['err_max']}, min dihedral {dihs} deg, wall {walls} s, "
+                  f"CPU {cpus} s")
 
     fast = rows[1]
     default = rows[0]
@@ -336,13 +363,16 @@ def main(argv=None) -> int:
           f"{cpu_ratio:.2f}x CPU; errors {fast['err_max']} vs {default['err_max']}, warnings {fast['warn_max']} vs "
           f"{default['warn_max']} -> {'met' if ratio >= 3 and same else 'NOT met'} "
           f"(fast has {fast['n']} elements, defaults {default['n']})")
+    n_most = default["n_range"][1]  # Gmsh's fewest elements against the most of the defaults' runs
     for r in rows:
         if r["label"].startswith("Gmsh"):
-            ok = (default["t"] / r["t"] >= 10 and r["n"] >= default["n"] and r["err"] == 0
-                  and r["warn_pct"] <= 0.1)
-            print(f"  Gmsh vs fTetWild defaults ({r['label']}): {default['t'] / r['t']:.1f}x wall, "
-                  f"{default['cpu'] / r['cpu']:.1f}x CPU, {r['n']} vs {default['n']} elements, {r['err']} errors, "
-                  f"{r['warn_pct']:.3f}% warnings -> {'met' if ok else 'NOT met'} (>= 10x at >= the element count)")
+            good = r["n_range"][0] >= n_most and r["err_max"] == 0 and r["warn_pct"] <= 0.1
+            wall, cpu = default["t"] / r["t"], default["cpu"] / r["cpu"]
+            verdict = ", ".join(f"{'met' if good and x >= 10 else 'NOT met'} by {what}"
+                                for what, x in (("wall", wall), ("CPU", cpu)))
+            print(f"  Gmsh vs fTetWild defaults ({r['label']}): {wall:.1f}x wall, {cpu:.1f}x CPU (medians), "
+                  f"{r['n_range'][0]}..{r['n_range'][1]} vs {default['n_range'][0]}..{n_most} elements, "
+                  f"{r['err_max']} errors, {r['warn_pct']:.3f}% warnings -> {verdict} (>= 10x at >= the element count)")
 
     if have_gmsh and not args.skip_two:
         two_section()
