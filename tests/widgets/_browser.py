@@ -10,6 +10,7 @@ import contextlib
 import io
 import json
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -119,6 +120,35 @@ def shutdown_kernels(url: str, token: str) -> None:
             urllib.request.urlopen(req, timeout=15).close()
     except OSError:
         pass  # the server's SIGTERM shuts them down too; a kernel also exits with its parent
+
+
+@contextlib.contextmanager
+def lab_server(tmp_path: Path, *, drop_env=()):
+    """A private JupyterLab on 127.0.0.1 (random port, token) until the block ends: ``{url, token, root, tmp}``.
+
+    Comms over subshells are on, whatever this Lab's default (4.6: on, 4.7:
+    off). ``drop_env`` names variables the server and its kernels must not
+    inherit (``MPLBACKEND``, ``VTK_DEFAULT_OPENGL_WINDOW``...: a lecturer's
+    JupyterLab has none of the test process's choices).
+    """
+    root = tmp_path / "root"
+    root.mkdir()
+    dirs = {k: tmp_path / k.lower() for k in ("JUPYTER_CONFIG_DIR", "JUPYTER_RUNTIME_DIR", "JUPYTER_DATA_DIR",
+                                              "JUPYTERLAB_SETTINGS_DIR", "JUPYTERLAB_WORKSPACES_DIR", "IPYTHONDIR")}
+    app_settings = tmp_path / "app_settings"
+    for d in (*dirs.values(), app_settings):
+        d.mkdir()
+    (app_settings / "overrides.json").write_text(json.dumps(
+        {"@jupyterlab/apputils-extension:kernels-settings": {"commsOverSubshells": "perCommTarget"}}))
+    env = server_env(dirs)
+    for name in drop_env:
+        env.pop(name, None)
+    port, token = free_port(), secrets.token_hex(16)
+    url = f"http://127.0.0.1:{port}"
+    with server(jupyterlab_command(port, token, root, app_settings), cwd=root, env=env,
+                log_path=tmp_path / "lab.log", ready_url=f"{url}/api/status?token={token}", what="JupyterLab",
+                on_stop=lambda: shutdown_kernels(url, token)):
+        yield {"url": url, "token": token, "root": root, "tmp": tmp_path}
 
 
 @contextlib.contextmanager

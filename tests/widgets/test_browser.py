@@ -12,16 +12,13 @@ Chromium; its own browsers are never installed.
 """
 
 import json
-import secrets
 import shutil
 import time
 
 import numpy as np
 import pytest
 
-from tests.widgets._browser import (
-    KERNEL_EXEC, changed, chromium, free_port, jupyterlab_command, open_in_lab, pixels, server,
-    server_env, shutdown_kernels, write_notebook)
+from tests.widgets._browser import KERNEL_EXEC, changed, chromium, lab_server, open_in_lab, pixels, write_notebook
 
 _changed, _pixels = changed, pixels
 NOTEBOOK_CELLS = [
@@ -59,23 +56,8 @@ def lab(tmp_path):
     """A private JupyterLab on 127.0.0.1 (random port, token); killed at the end."""
     if shutil.which("chromium") is None:
         pytest.fail("Debian chromium not found: run `bash binder/setup.sh` (installs it)")
-    root = tmp_path / "root"
-    root.mkdir()
-    dirs = {k: tmp_path / k.lower() for k in ("JUPYTER_CONFIG_DIR", "JUPYTER_RUNTIME_DIR", "JUPYTER_DATA_DIR",
-                                              "JUPYTERLAB_SETTINGS_DIR", "JUPYTERLAB_WORKSPACES_DIR", "IPYTHONDIR")}
-    app_settings = tmp_path / "app_settings"
-    for d in (*dirs.values(), app_settings):
-        d.mkdir()
-    # comms over subshells on, whatever this Lab's default (4.6: on, 4.7: off)
-    (app_settings / "overrides.json").write_text(json.dumps(
-        {"@jupyterlab/apputils-extension:kernels-settings": {"commsOverSubshells": "perCommTarget"}}))
-    env = server_env(dirs)
-    port, token = free_port(), secrets.token_hex(16)
-    url = f"http://127.0.0.1:{port}"
-    with server(jupyterlab_command(port, token, root, app_settings), cwd=root, env=env,
-                log_path=tmp_path / "lab.log", ready_url=f"{url}/api/status?token={token}", what="JupyterLab",
-                on_stop=lambda: shutdown_kernels(url, token)):
-        yield {"url": url, "token": token, "root": root, "tmp": tmp_path}
+    with lab_server(tmp_path) as lab:
+        yield lab
 
 
 #: The threshold widget's slice viewer: its canvas.
