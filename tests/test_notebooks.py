@@ -115,6 +115,8 @@ def _run(path: Path, workdir: Path, data: str, **env_extra) -> float:
     # (ctkit.render.off_screen, the widgets' scenes); conftest's choice for the test process stays out
     if os.environ.get("VTK_DEFAULT_OPENGL_WINDOW") == "vtkEGLRenderWindow" and not env.get("DISPLAY"):
         env.pop("VTK_DEFAULT_OPENGL_WINDOW")
+    # under PYTEST_CURRENT_TEST ipykernel does not forward what C code writes to stderr (VTK's warnings)
+    env.pop("PYTEST_CURRENT_TEST", None)
     client = NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(workdir)}})
     t0 = time.perf_counter()
     client.execute(env=env)  # raises CellExecutionError, with the cell and its traceback, on the first error
