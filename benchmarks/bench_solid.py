@@ -19,8 +19,11 @@ time split (Instant Meshes layout, least-squares fit, sewing), OpenCascade's val
 closedness, volume and area against the surface, the deviation between solid and surface both
 ways (mean / 95 % / max mm, area-weighted, measured on a 12 x 12 grid per patch), the angle
 between neighbouring patches across their seams (G1), and the STEP write/read time and size; for
-several parts sharing sheets of their surfaces (two vertebrae + disc), how far one part's patches lie
-from its neighbour's along them (the parts are fitted one by one, so their solids do not share faces).
+several parts sharing sheets of their surfaces (two vertebrae + disc), the interfaces of solid_report:
+faces the two solids share and the gap between them along the sheet (one part's patches to the
+other's). Fitted one by one (the sheets decimated per part, no longer shared) the parts' patches
+follow each sheet on their own; from label_surfaces (sheets shared) fit_nurbs fits the union and
+cuts it by one B-spline face per sheet, so the parts share those faces (gap 0).
 
 Targets of the vertebra phantom (issue 14): valid closed solid, volume within 0.5 %, deviation
 mean <= 0.05 mm and max <= 0.3 mm, fit <= 20 s on 2 cores. The machine is shared, so the load
@@ -90,31 +93,6 @@ def explain_refusal(surf: pv.PolyData, fig: dict) -> None:
           f"under 1 mm")
 
 
-def interface_gaps(model, parts: dict, near_mm: float = 0.05) -> list[str]:
-    """Per pair of parts sharing a sheet of their surfaces: how far one part's patches lie from the other's there.
-
-    ``fit_nurbs`` fits each part on its own, so touching parts' solids do not meet at coincident faces;
-    the patch samples of part A within ``near_mm`` of B's input surface (A's side of the shared sheet)
-    are measured to B's patches (mean / max mm).
-    """
-    from ctkit.solid.report import distance_to_surface
-
-    tess = model.tessellate(samples=6)
-    part = np.asarray(tess.cell_data["part"])
-    names = model.names
-    skins = {n: tess.extract_cells(np.flatnonzero(part == k)).extract_surface(algorithm="dataset_surface")
-             for k, n in enumerate(names)}
-    out = []
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            pa = np.asarray(skins[a].points)
-            on = distance_to_surface(pa, parts[b]) < near_mm
-            if on.any():
-                gap = distance_to_surface(pa[on], skins[b])
-                out.append(f"{a}-{b} {gap.mean():.3f} / {gap.max():.3f} mm ({int(on.sum())} samples)")
-    return out
-
-
 def thin_plates() -> None:
     """Why thin bone fails: a flat ellipsoid (a plate) fitted at patch sizes around its thickness."""
     print("\nthin plates: ellipsoid 30 x 30 mm, thickness t at its centre, max_refinements=0, no limits "
@@ -182,13 +160,20 @@ def cases(skip_cranium: bool, skip_lumbar: bool = False, only: str | None = None
         v = data.vertebra()
         yield ("vertebra phantom", surface.adjust_surface(surface.marching_cubes(v.labels)),
                "data.vertebra(), marching cubes + adjust_surface defaults")
-    if wanted("two vertebrae + disc"):
+    if wanted("two vertebrae + disc, one by one") or wanted("two vertebrae + disc, shared"):
         two = data.two_vertebrae()
+    if wanted("two vertebrae + disc, one by one"):
         sheets = surface.smooth_windowed_sinc(surface.marching_cubes_labels(two.labels), n_iter=50, pass_band=0.02)
         parts = {two.names[k]: p for k, p in surface.split_labels(sheets).items()}
         parts = {k: surface.decimate(p, target_reduction=0.5) for k, p in parts.items()}
-        yield ("two vertebrae + disc", parts,
-               "data.two_vertebrae(), marching_cubes_labels + windowed sinc, split per label, decimate 50 %")
+        yield ("two vertebrae + disc, one by one", parts,
+               "data.two_vertebrae(), marching_cubes_labels + windowed sinc, split per label, decimate 50 % per "
+               "part (the sheets no longer shared: each part fitted on its own)")
+    if wanted("two vertebrae + disc, shared"):
+        parts = {two.names[k]: p for k, p in surface.label_surfaces(two.labels, target_reduction=0.5).items()}
+        yield ("two vertebrae + disc, shared", parts,
+               "data.two_vertebrae(), label_surfaces(target_reduction=0.5) (sheets shared, decimated together): "
+               "the union fitted, cut by one face per shared sheet")
     if not skip_lumbar and wanted("real lumbar L3"):
         yield ("real lumbar L3", lumbar_l3(),
                "data.lumbar_ct() (3 mm), grow_from_seeds from data.lumbar_seeds(), the surface stage with "
@@ -255,7 +240,7 @@ def main() -> None:
                 rows.append((name, tris, 0, t_fit, "refused", *[float("nan")] * 5))
                 continue
             t_fit = time.perf_counter() - t0
-            rec = list(model.record.values())
+            rec = list({tuple(r.get("union_of") or [k]): r for k, r in model.record.items()}.values())  # a union once
             split = (sum(r["layout_s"] for r in rec), sum(r["fit_s"] for r in rec), sum(r["sew_s"] for r in rec))
             refine = sum(r["refinements"] for r in rec)
             methods = sorted({r["layout_method"] for r in rec})
@@ -284,9 +269,21 @@ def main() -> None:
                   f"{path.stat().st_size / 1e6:.1f} MB, write {t2 - t1:.1f} s, read {t3 - t2:.1f} s, "
                   f"volume after the round trip {same:.1e} off")
             if isinstance(surf, dict) and len(surf) > 1:
-                gaps = interface_gaps(model, surf)
-                if gaps:
-                    print("  shared sheets, one part's patches to the other's (mean / max): " + "; ".join(gaps))
+                seen, gaps = set(), []
+                for part, p in rep.parts.items():
+                    for other, gap in p.get("interfaces", {}).items():
+                        if (other, part) not in seen:
+                            seen.add((part, other))
+                            gaps.append(f"{part}-{other} {gap['shared_faces']} shared faces, {gap['gap_mean_mm']:.3f} / "
+                                        f"{gap['gap_max_mm']:.3f} mm")
+                print("  interfaces (solid_report; gap mean / max): " + ("; ".join(gaps) or "none found"))
+                for part, r in model.record.items():
+                    if r.get("union_of"):
+                        sheets = ", ".join(f"{'-'.join(i['parts'])} {i['deviation_max_mm']:.3f} mm (rim "
+                                           f"{i['rim_deviation_max_mm']:.3f})" for i in r["interfaces"])
+                        print(f"  {part}: {r['n_patches']} faces, volume {100 * r['volume_error']:+.3f} % vs its "
+                              f"surface; sheet faces' largest deviation {sheets}; sheet faces {r['interface_s']:.1f} s, "
+                              f"split {r['split_s']:.1f} s, pieces assigned {r['assign_s']:.1f} s")
             rows.append((name, tris, rep.n_patches, t_fit, str(rep.is_valid and rep.is_closed), rep.volume_error,
                          d["mean_mm"], d["p95_mm"], max(d["max_mm"], d["reverse_max_mm"]), a["p95"]))
     print(f"\nsummary ({load()}):")

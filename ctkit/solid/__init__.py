@@ -5,7 +5,10 @@ patches (SolidWorks ScanTo3D) for CAD and FE work. Here:
 
 - :func:`fit_nurbs` lays quads over a closed surface (Instant Meshes), makes
   each quad a bicubic B-spline patch fitted to the surface, and sews the
-  patches into an OpenCascade ``TopoDS_Solid`` (one per part);
+  patches into an OpenCascade ``TopoDS_Solid`` (one per part); touching parts
+  that share sheets (:func:`ctkit.surface.label_surfaces`) are fitted as their
+  union and cut by one B-spline face per sheet, so their solids share those
+  faces (:mod:`ctkit.solid.interfaces`);
 - :func:`write_step` / :func:`read_step` write and read STEP (AP214/AP242,
   mm, one named body per part);
 - :func:`solid_report` checks validity and closedness and measures volume,

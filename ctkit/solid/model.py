@@ -30,7 +30,9 @@ class SolidModel:
         Part name -> OpenCascade solid (mm).
     control : dict of str to numpy.ndarray
         Part name -> control points (n_patches, 4, 4, 3) of its bicubic
-        patches, indexed [patch, v, u] (empty for a model read from STEP).
+        patches, indexed [patch, v, u] (empty for a model read from STEP; for
+        parts cut from their union, ``shared_interfaces``, the patches the cut
+        left whole).
     record : dict
         Per part: patch count, patch size, fit rounds and deviations, times.
     """
@@ -239,6 +241,7 @@ def fit_nurbs(
     max_deviation_mm: float | None = 1.0,
     max_volume_error: float | None = 0.02,
     progress: Callable[[float, str], object] | None = None,
+    shared_interfaces: bool | None = None,
 ) -> SolidModel:
     """Turn closed bone surfaces into watertight solids bounded by bicubic B-spline patches.
 
@@ -293,11 +296,27 @@ def fit_nurbs(
     progress : callable, optional
         ``progress(fraction, message)``; returning ``False`` stops with
         :class:`FitCancelled`.
+    shared_interfaces : bool or None
+        Give touching parts coincident interfaces. Parts that share a sheet of
+        triangles (the surfaces of :func:`ctkit.surface.label_surfaces`: touching
+        labels meet at one sheet, in both parts) are fitted as their union, one
+        closed surface, which is then cut by one B-spline face per shared sheet
+        (:mod:`ctkit.solid.interfaces`): the parts' solids share those faces, and
+        a STEP of them meshes conformally (``ctkit.mesh.tetrahedralize(model,
+        engine="gmsh")``). ``None`` (default): so when the parts share sheets;
+        ``True``: required (an :class:`~ctkit.errors.InputError` when they share
+        none); ``False``: each part fitted on its own (their patches then follow
+        a shared sheet each within the tolerance, not on one face). A sheet that
+        is not a height field over its plane, or that meets another sheet
+        inside the parts (three parts along a line), is refused
+        (:class:`~ctkit.errors.SolidFitError` naming the parts).
 
     Returns
     -------
     SolidModel
-        ``.solids`` name -> ``TopoDS_Solid``; ``.record`` per part.
+        ``.solids`` name -> ``TopoDS_Solid``; ``.record`` per part (parts cut
+        from their union also ``union_of``, ``union_patches``, ``interfaces``:
+        per shared sheet its face's deviation, and the cut's times).
 
     Raises
     ------
@@ -308,7 +327,8 @@ def fit_nurbs(
     ctkit.errors.SolidFitError
         The patches miss the surface by more than ``max_deviation_mm`` or the
         volume by more than ``max_volume_error`` (an ``InputError``): the
-        message gives the figures, how many patches are off and where.
+        message gives the figures, how many patches are off and where; or
+        shared interfaces cannot be cut (see ``shared_interfaces``).
 
     Examples
     --------
@@ -334,6 +354,8 @@ def fit_nurbs(
         max_dev = max(validate.positive(max_deviation_mm, "max_deviation_mm", unit="mm"), tol)
     if max_volume_error is not None:
         max_volume_error = validate.positive(max_volume_error, "max_volume_error")
+    if shared_interfaces not in (None, True, False):
+        raise ParameterError(f"shared_interfaces must be True, False or None (automatic), got {shared_interfaces!r}")
     _occ.occ()  # the missing extra fails here, before any work
     named = named_surfaces(surface)
     if not named:
@@ -349,9 +371,8 @@ def fit_nurbs(
         if progress is not None and progress(float(min(max(frac, 0.0), 1.0)), message) is False:
             raise FitCancelled(f"fit_nurbs was stopped by the progress callback ({message})")
 
-    solids, control, record = {}, {}, {}
-    for k, (name, tri, points, faces) in enumerate(cleaned):
-        lo, hi = k / n_parts, (k + 1) / n_parts
+    def fit_one(name, tri, points, faces, lo, hi):
+        """One closed surface -> (solid, control points, record); progress from lo to hi."""
         area = float(tri.area)
         if n_patches is not None:
             want = int(n_patches)
@@ -436,9 +457,7 @@ def fit_nurbs(
                                patch_max_mm=None if fit.patch_max_mm is None else fit.patch_max_mm.copy(),
                                worst_point=[float(x) for x in where], attempts=attempts)
             raise err
-        solids[name] = solid
-        control[name] = fit.control
-        record[name] = {
+        rec = {
             **attempts[-1],
             "tolerance_mm": tol,
             "within_tolerance": attempts[-1]["deviation_max_mm"] <= tol,
@@ -456,4 +475,36 @@ def fit_nurbs(
                       "control mesh, point-to-plane least squares; BRepBuilderAPI_Sewing",
         }
         report(hi, f"{name}: solid with {layout.n_quads} patches")
-    return SolidModel(solids=solids, control=control, record=record)
+        return solid, fit.control, rec
+
+    groups = [[k] for k in range(n_parts)]
+    sheets, shared = [], []
+    if shared_interfaces is not False and n_parts > 1:
+        from .interfaces import find_sheets, touching_groups
+
+        sheets, shared = find_sheets([(n, p, f) for n, _, p, f in cleaned])
+        if shared_interfaces is True and not sheets:
+            raise InputError(
+                f"shared_interfaces=True, but the parts {', '.join(repr(n) for n in names)} share no sheet of "
+                "triangles: give the surfaces of ctkit.surface.label_surfaces (touching labels meet at one "
+                "shared sheet), or shared_interfaces=False"
+            )
+        groups = touching_groups(n_parts, sheets, names)
+    solids, control, record = {}, {}, {}
+    for g, group in enumerate(groups):
+        lo, hi = g / len(groups), (g + 1) / len(groups)
+        if len(group) == 1:
+            name, tri, points, faces = cleaned[group[0]]
+            solids[name], control[name], record[name] = fit_one(name, tri, points, faces, lo, hi)
+            continue
+        from .interfaces import fit_shared
+
+        members = [cleaned[k] for k in group]
+        got = fit_shared(members, [s for s in sheets if s.parts[0] in {m[0] for m in members}],
+                         [shared[k] for k in group], fit_one=fit_one, clean=_clean_surface, lo=lo, hi=hi,
+                         tolerance_mm=tol, patch_size_mm=patch_size_mm, max_volume_error=max_volume_error,
+                         report=report)
+        for name, (solid, ctrl, rec) in got.items():
+            solids[name], control[name], record[name] = solid, ctrl, rec
+    solids = {n: solids[n] for n in names}  # the input's order
+    return SolidModel(solids=solids, control={n: control[n] for n in names}, record={n: record[n] for n in names})

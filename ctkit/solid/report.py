@@ -12,7 +12,54 @@ from ..errors import ParameterError
 from . import occ as _occ
 from .model import SolidModel, drop_collapsed, named_surfaces
 
-__all__ = ["SolidReport", "solid_report", "distance_to_surface"]
+__all__ = ["SolidReport", "solid_report", "distance_to_surface", "shared_faces", "interface_gaps"]
+
+
+def shared_faces(model: SolidModel) -> dict[tuple[str, str], int]:
+    """(part, part) -> how many faces the two parts' solids share (one face bounding both)."""
+    names = model.names
+    faces = {n: _occ.faces_of(s) for n, s in model.solids.items()}
+    hashes = {n: {} for n in names}
+    for n in names:
+        for f in faces[n]:
+            hashes[n].setdefault(f.__hash__(), []).append(f)
+    out = {}
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            k = sum(1 for h, fs in hashes[a].items() if h in hashes[b]
+                    and any(f.IsSame(g) for f in fs for g in hashes[b][h]))
+            if k:
+                out[(a, b)] = k
+    return out
+
+
+def interface_gaps(model: SolidModel, surfaces: dict, *, near_mm: float = 0.05) -> dict:
+    """(part, part) -> gap (``gap_mean_mm``, ``gap_max_mm``) between two parts' solids along a sheet their surfaces share.
+
+    The patch samples of part A within ``near_mm`` of B's surface (A's side of the shared sheet)
+    are measured to B's patches. Parts with no such samples are left out; parts that
+    share faces have no gap (0).
+    """
+    names = [n for n in model.names if n in surfaces]
+    if len(names) < 2:
+        return {}
+    tess = model.tessellate(samples=6)
+    part = np.asarray(tess.cell_data["part"])
+    skins = {n: tess.extract_cells(np.flatnonzero(part == model.names.index(n))).extract_surface(
+        algorithm="dataset_surface") for n in names}
+    together = shared_faces(model)
+    out = {}
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            pa = np.asarray(skins[a].points)
+            ref = surfaces[b] if surfaces[b].is_all_triangles else surfaces[b].triangulate()
+            on = distance_to_surface(pa, ref) < near_mm
+            if (a, b) in together:
+                out[(a, b)] = {"gap_mean_mm": 0.0, "gap_max_mm": 0.0, "samples": int(on.sum())}
+            elif on.any():
+                gap = distance_to_surface(pa[on], skins[b])
+                out[(a, b)] = {"gap_mean_mm": float(gap.mean()), "gap_max_mm": float(gap.max()), "samples": int(on.sum())}
+    return out
 
 
 def distance_to_surface(points: np.ndarray, surface: pv.PolyData) -> np.ndarray:
@@ -86,6 +133,13 @@ class SolidReport:
     grid of ``samples`` x ``samples`` points on each patch).
     ``seam_angle_deg``: angle between the two patches' normals across
     their shared boundary (0 = tangent-plane, G1, continuity).
+    ``parts``: per part its ``patches``, ``volume_mm3``, ``area_mm2``,
+    ``volume_error`` against its own reference surface (when the reference
+    names it), and ``interfaces``: per neighbour the faces the two solids
+    share and the gap between them along their shared sheet
+    (``gap_mean_mm``/``gap_max_mm``: 0 when they share faces, else measured
+    from one part's patches near the neighbour's surface to its patches).
+    ``is_closed`` holds when every solid is closed on its own.
     """
 
     n_solids: int
@@ -122,6 +176,15 @@ class SolidReport:
                 f"surface->solid mean {d['reverse_mean_mm']:.4f}, 95% {d['reverse_p95_mm']:.4f}, "
                 f"max {d['reverse_max_mm']:.4f} mm"
             )
+        for name, p in self.parts.items():
+            line = f"  {name}: {p['patches']} patches, volume {p['volume_mm3']:.6g} mm^3"
+            if "volume_error" in p:
+                line += f" ({100 * p['volume_error']:+.3f}% vs its surface)"
+            for other, g in p.get("interfaces", {}).items():
+                line += (f"; interface with {other}: {g['shared_faces']} shared faces, gap mean {g['gap_mean_mm']:.3f}, "
+                         f"max {g['gap_max_mm']:.3f} mm")
+            if len(self.parts) > 1:
+                lines.append(line)
         if self.seam_angle_deg:
             a = self.seam_angle_deg
             lines.append(f"  seam angle (G1) mean {a['mean']:.2f}, 95% {a['p95']:.2f}, max {a['max']:.2f} deg "
@@ -177,15 +240,20 @@ def solid_report(solid, *, reference=None, samples: int = 12, deflection_mm: flo
     """
     model = _as_model(solid)
     shape = model.shape
-    n_free, n_multi = _occ.free_edges(shape)
     vol = area = 0.0
     parts = {}
-    closed = n_free == 0 and n_multi == 0
-    for name, s in model.solids.items():
+    n_free, closed = 0, True
+    for name, s in model.solids.items():  # each on its own: a face two parts share bounds both
+        free, multi = _occ.free_edges(s)
+        n_free += free
+        closed &= free == 0 and multi == 0
         v, a = _occ.volume_area(s)
         vol += v
         area += a
         parts[name] = {"patches": len(_occ.faces_of(s)), "volume_mm3": v, "area_mm2": a}
+    for (a, b), n in shared_faces(model).items():
+        parts[a].setdefault("interfaces", {})[b] = {"shared_faces": n, "gap_mean_mm": 0.0, "gap_max_mm": 0.0}
+        parts[b].setdefault("interfaces", {})[a] = {"shared_faces": n, "gap_mean_mm": 0.0, "gap_max_mm": 0.0}
     rep = SolidReport(
         n_solids=len(model.solids), n_patches=sum(p["patches"] for p in parts.values()),
         is_valid=_occ.is_valid(shape), is_closed=closed and bool(model.solids), n_free_edges=n_free,
@@ -209,6 +277,14 @@ def solid_report(solid, *, reference=None, samples: int = 12, deflection_mm: flo
         rep.deviation = {**fwd, "reverse_mean_mm": back["mean_mm"], "reverse_p95_mm": back["p95_mm"],
                          "reverse_max_mm": back["max_mm"], "max_mm_both": max(fwd["max_mm"], back["max_mm"])}
         rep.deflection_mm = float(deflection_mm)
+        named = dict(named_surfaces(reference))
+        for name, s in model.solids.items():
+            if name in named and abs(named[name].volume) > 0:
+                parts[name]["volume_error"] = parts[name]["volume_mm3"] / abs(named[name].volume) - 1.0
+        for (a, b), gap in interface_gaps(model, named).items():
+            if b not in parts[a].get("interfaces", {}):
+                parts[a].setdefault("interfaces", {})[b] = {"shared_faces": 0, **gap}
+                parts[b].setdefault("interfaces", {})[a] = {"shared_faces": 0, **gap}
     if seams:
         ang = np.concatenate([_seam_angles(s) for s in model.solids.values()]) if model.solids else np.zeros(0)
         if len(ang):
