@@ -283,7 +283,8 @@ def main() -> None:
                                            f"{i['rim_deviation_max_mm']:.3f})" for i in r["interfaces"])
                         print(f"  {part}: {r['n_patches']} faces, volume {100 * r['volume_error']:+.3f} % vs its "
                               f"surface; sheet faces' largest deviation {sheets}; sheet faces {r['interface_s']:.1f} s, "
-                              f"split {r['split_s']:.1f} s, pieces assigned {r['assign_s']:.1f} s")
+                              f"cut and pieces assigned {r['split_s']:.1f} s ({r['cut_attempts']} attempt(s), faces "
+                              f"{r['interfaces'][0]['margin_mm']:.2g} mm past the sheets)")
             rows.append((name, tris, rep.n_patches, t_fit, str(rep.is_valid and rep.is_closed), rep.volume_error,
                          d["mean_mm"], d["p95_mm"], max(d["max_mm"], d["reverse_max_mm"]), a["p95"]))
     print(f"\nsummary ({load()}):")

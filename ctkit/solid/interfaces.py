@@ -6,7 +6,7 @@ patches follow the shared sheet within the tolerance, on their own. Here the
 union of the touching parts is fitted as one closed surface, each sheet the
 parts share (:func:`ctkit.surface.label_surfaces` makes them one set of
 triangles in both parts) becomes one B-spline face, a height field over the
-sheet's best-fit plane extended a little beyond the sheet's rim, and
+sheet's best-fit plane trimmed a little outside the sheet's outline, and
 OpenCascade's splitter (``BRepAlgoAPI_Splitter``) cuts the union's solid by
 those faces. The pieces share the split faces (one ``TopoDS_Face`` bounds
 both), so Gmsh meshes them conformally; each piece goes to the part whose
@@ -171,7 +171,7 @@ def _design(x: np.ndarray, knots: np.ndarray):
 
 def fit_sheet(sheet: Sheet, *, spacing_mm: float, margin_mm: float, smoothing: float = 1e-4,
               tolerance_mm: float) -> tuple[object, dict]:
-    """One bicubic B-spline face through a sheet, extended ``margin_mm`` beyond its rim.
+    """One bicubic B-spline face through a sheet, trimmed ``margin_mm`` outside its outline.
 
     The sheet must be a height field over its best-fit plane (every triangle
     facing the plane's normal): the face is ``c + u e1 + v e2 + h(u, v) n``,
@@ -218,7 +218,7 @@ def fit_sheet(sheet: Sheet, *, spacing_mm: float, margin_mm: float, smoothing: f
     rel = p - c
     uv = np.c_[rel @ e1, rel @ e2]
     h = rel @ n
-    lo, hi = uv.min(axis=0) - margin_mm, uv.max(axis=0) + margin_mm
+    lo, hi = uv.min(axis=0) - 1.2 * margin_mm, uv.max(axis=0) + 1.2 * margin_mm
     knots, greville = [], []
     for k in range(2):
         nspan = max(int(math.ceil((hi[k] - lo[k]) / spacing_mm)), 1)
@@ -261,7 +261,8 @@ def fit_sheet(sheet: Sheet, *, spacing_mm: float, margin_mm: float, smoothing: f
     grid = heights.reshape(nv, nu)
     ctrl = (c[None, None, :] + greville[0][None, :, None] * e1 + greville[1][:, None, None] * e2
             + grid[:, :, None] * n)  # (nv, nu, 3)
-    face = _bspline_face(ctrl, knots[0], knots[1])
+    outline = _outline(uv, margin_mm, lo, hi)
+    face = _bspline_face(ctrl, knots[0], knots[1], outline)
     rec = {"parts": list(sheet.parts), "triangles": int(len(t)), "control_grid": [int(nu), int(nv)],
            "deviation_mean_mm": float(resid.mean()),
            "deviation_max_mm": float(resid[inner].max()) if inner.any() else float(resid.max()),
@@ -278,8 +279,37 @@ def fit_sheet(sheet: Sheet, *, spacing_mm: float, margin_mm: float, smoothing: f
     return face, rec
 
 
-def _bspline_face(ctrl: np.ndarray, ku: np.ndarray, kv: np.ndarray):
-    """A ``TopoDS_Face`` of the bicubic B-spline with control points ``ctrl`` (nv, nu, 3) and clamped knots."""
+def _outline(uv: np.ndarray, margin_mm: float, lo: np.ndarray, hi: np.ndarray, n_max: int = 96) -> np.ndarray:
+    """A closed polygon (k, 2) around the sheet's points in its plane, ``margin_mm`` out (the face's trim).
+
+    The points dilated by ``margin_mm`` on a raster, holes filled, the outer contour traced and
+    thinned to at most ``n_max`` corners, counter-clockwise. The face follows the sheet's outline
+    instead of its bounding rectangle, whose corners would reach into the parts beside the sheet.
+    """
+    from scipy import ndimage
+    from scipy.spatial import cKDTree
+    from skimage import measure
+
+    cell = margin_mm / 6.0
+    nx = int(math.ceil((hi[0] - lo[0]) / cell)) + 1
+    ny = int(math.ceil((hi[1] - lo[1]) / cell)) + 1
+    gx, gy = lo[0] + cell * np.arange(nx), lo[1] + cell * np.arange(ny)
+    grid = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
+    d, _ = cKDTree(uv).query(grid, distance_upper_bound=margin_mm)
+    mask = ndimage.binary_fill_holes((d <= margin_mm).reshape(nx, ny))
+    mask = np.pad(mask, 1)
+    contours = measure.find_contours(mask.astype(float), 0.5)
+    ring = max(contours, key=len)[:-1] - 1.0  # (i, j) raster coordinates, closed (last = first)
+    step = max(1, int(math.ceil(len(ring) / n_max)))
+    ring = ring[::step]
+    poly = np.c_[lo[0] + cell * ring[:, 0], lo[1] + cell * ring[:, 1]]
+    area = 0.5 * np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
+    return poly if area > 0 else poly[::-1]
+
+
+def _bspline_face(ctrl: np.ndarray, ku: np.ndarray, kv: np.ndarray, outline: np.ndarray | None = None):
+    """A ``TopoDS_Face`` of the bicubic B-spline with control points ``ctrl`` (nv, nu, 3) and clamped knots,
+    trimmed to the polygon ``outline`` (k, 2) in its parameters when given."""
     from OCP.collections import Array1_double, Array1_int
 
     o = _occ.occ()
@@ -301,7 +331,26 @@ def _bspline_face(ctrl: np.ndarray, ku: np.ndarray, kv: np.ndarray):
     uk, um = knots_mults(ku)
     vk, vm = knots_mults(kv)
     surf = o.Geom_BSplineSurface(poles, uk, vk, um, vm, 3, 3)
-    return o.BRepBuilderAPI_MakeFace(surf, 1e-7).Face()
+    if outline is None:
+        return o.BRepBuilderAPI_MakeFace(surf, 1e-7).Face()
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeWire
+    from OCP.Geom2d import Geom2d_Line
+    from OCP.gp import gp_Dir2d
+    from OCP.ShapeFix import ShapeFix_Face
+
+    wire = BRepBuilderAPI_MakeWire()  # consecutive edges joined at their coinciding end points
+    pts = [o.gp_Pnt2d(float(u), float(v)) for u, v in outline]
+    for a, b in zip(pts, pts[1:] + pts[:1]):
+        length = a.Distance(b)
+        if length <= 1e-9:
+            continue
+        edge = BRepBuilderAPI_MakeEdge(Geom2d_Line(a, gp_Dir2d(b.X() - a.X(), b.Y() - a.Y())), surf, 0.0, length).Edge()
+        o.BRepLib.BuildCurves3d_s(edge)
+        wire.Add(edge)
+    face = o.BRepBuilderAPI_MakeFace(surf, wire.Wire(), True).Face()
+    fix = ShapeFix_Face(face)
+    fix.Perform()
+    return fix.Face()
 
 
 def split_solid(solid, faces: list):
@@ -380,6 +429,27 @@ def assign_pieces(pieces: list, parts: list[tuple[str, np.ndarray, np.ndarray]],
     return {names[owner[i]]: pieces[i] for i in range(len(pieces))}
 
 
+#: the sheets' faces reach this many times max(1 mm, 4 tolerance_mm) past their outlines, tried in turn until
+#: the cut gives one clean piece per part: too short and a face ends inside the parts where it meets their
+#: surface at a slant, too long and it runs back into them (an endplate's into a process beside it)
+CUT_MARGINS = (1.0, 1.5, 0.75)
+
+
+def _check_clean(got: dict, names: list[str]) -> None:
+    """Refuse pieces that keep part of a face inside, or edges not bounding exactly two of their faces."""
+    o = _occ.occ()
+    for name, piece in got.items():
+        inner = sum(f.Orientation() == o.TopAbs_Orientation.TopAbs_INTERNAL for f in _occ.faces_of(piece))
+        free, multi = _occ.free_edges(piece)
+        if inner or free or multi:
+            raise SolidFitError(
+                f"part {name!r}: the interface faces do not cut the union of {', '.join(map(repr, names))} cleanly "
+                f"({inner} faces left inside its piece, {free} free and {multi} multiple edges): a face past its "
+                "sheet ends inside the parts or runs back into them; fit these parts with shared_interfaces=False or "
+                "mesh their surfaces with ctkit.mesh.tetrahedralize(parts, engine='gmsh')"
+            )
+
+
 def fit_shared(members: list, sheets: list[Sheet], shared: list[np.ndarray], *, fit_one, clean, lo: float, hi: float,
                tolerance_mm: float, patch_size_mm: float | None, max_volume_error: float | None, report) -> dict:
     """Solids of touching parts with coincident interfaces: their union fitted by ``fit_one``, cut by the sheets.
@@ -402,21 +472,39 @@ def fit_shared(members: list, sheets: list[Sheet], shared: list[np.ndarray], *, 
     else:
         e = np.concatenate([ufaces[:, [0, 1]], ufaces[:, [1, 2]], ufaces[:, [2, 0]]])
         spacing = 3.0 * float(np.median(np.linalg.norm(upts[e[:, 0]] - upts[e[:, 1]], axis=1)))
-    margin = max(1.5, 4.0 * tolerance_mm)
-    faces, sheet_rec = [], []
-    for k, s in enumerate(sheets):
-        report(lo + 0.02 * k / max(len(sheets), 1) * (hi - lo), f"{union_name}: face of the sheet {s.parts[0]}-{s.parts[1]}")
-        f, r = fit_sheet(s, spacing_mm=spacing, margin_mm=margin, tolerance_mm=tolerance_mm)
-        faces.append(f)
-        sheet_rec.append(r)
+    margins = [m * max(1.0, 4.0 * tolerance_mm) for m in CUT_MARGINS]
+
+    def sheet_faces(margin):
+        faces, recs = [], []
+        for k, s in enumerate(sheets):
+            report(lo + 0.02 * k / max(len(sheets), 1) * (hi - lo), f"{union_name}: face of the sheet {s.parts[0]}-{s.parts[1]}")
+            f, r = fit_sheet(s, spacing_mm=spacing, margin_mm=margin, tolerance_mm=tolerance_mm)
+            faces.append(f)
+            recs.append({**r, "margin_mm": margin})
+        return faces, recs
+
+    faces, sheet_rec = sheet_faces(margins[0])
     t1 = time.perf_counter()
     solid, _, rec = fit_one(union_name, union, upts, ufaces, lo + 0.02 * (hi - lo), lo + 0.75 * (hi - lo))
-    report(lo + 0.75 * (hi - lo), f"{union_name}: cutting the union by {len(faces)} interface faces")
     t2 = time.perf_counter()
-    pieces = split_solid(solid, faces)
+    tried = []
+    for attempt, margin in enumerate(margins):
+        report(lo + (0.75 + 0.07 * attempt) * (hi - lo),
+               f"{union_name}: cutting the union by {len(sheets)} interface faces ({margin:.2g} mm past the sheets)")
+        if attempt:
+            faces, sheet_rec = sheet_faces(margin)
+        try:
+            got = assign_pieces(split_solid(solid, faces), plain, shared, depth_mm=max(2.0 * tolerance_mm, 0.3))
+            _check_clean(got, names)
+            break
+        except SolidFitError as exc:
+            tried.append(f"{margin:.2g} mm: {exc}")
+            if attempt == len(margins) - 1:
+                raise SolidFitError(
+                    f"the interface faces do not cut the union of {', '.join(map(repr, names))} into one clean piece "
+                    f"per part at any of the margins tried past the sheets' outlines: " + " | ".join(tried)
+                ) from None
     t3 = time.perf_counter()
-    got = assign_pieces(pieces, plain, shared, depth_mm=max(2.0 * tolerance_mm, 0.3))
-    t4 = time.perf_counter()
     out = {}
     for (name, tri, points, faces_k), mask in zip(members, shared):
         piece = got[name]
@@ -445,9 +533,9 @@ def fit_shared(members: list, sheets: list[Sheet], shared: list[np.ndarray], *, 
             "interfaces": mine,
             "interface_s": t1 - t0,
             "split_s": t3 - t2,
-            "assign_s": t4 - t3,
+            "cut_attempts": len(tried) + 1,
             "method": rec["method"] + "; the union of the touching parts cut by one bicubic B-spline face per "
                       "shared sheet (height field over its plane, least squares), BRepAlgoAPI_Splitter",
         })
-    report(hi, f"{union_name}: {len(pieces)} solids sharing {len(faces)} interface faces")
+    report(hi, f"{union_name}: {len(got)} solids sharing {len(faces)} interface faces")
     return out
