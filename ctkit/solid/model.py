@@ -303,13 +303,15 @@ def fit_nurbs(
         closed surface, which is then cut by one B-spline face per shared sheet
         (:mod:`ctkit.solid.interfaces`): the parts' solids share those faces, and
         a STEP of them meshes conformally (``ctkit.mesh.tetrahedralize(model,
-        engine="gmsh")``). ``None`` (default): so when the parts share sheets;
-        ``True``: required (an :class:`~ctkit.errors.InputError` when they share
-        none); ``False``: each part fitted on its own (their patches then follow
-        a shared sheet each within the tolerance, not on one face). A sheet that
-        is not a height field over its plane, or that meets another sheet
-        inside the parts (three parts along a line), is refused
-        (:class:`~ctkit.errors.SolidFitError` naming the parts).
+        engine="gmsh")``). ``True``: required; a sheet that is not a height
+        field over its plane, that meets another sheet inside the parts (three
+        parts along a line), or whose face does not cut the union into one clean
+        piece per part is refused (:class:`~ctkit.errors.SolidFitError` naming
+        the parts), and so are parts sharing no sheet (``InputError``). ``None``
+        (default): so when parts share sheets, and where that is refused those
+        parts are fitted one by one, ``record[part]["shared_interfaces_refused"]``
+        saying why. ``False``: each part fitted on its own (their patches then
+        follow a shared sheet each within the tolerance, not on one face).
 
     Returns
     -------
@@ -500,10 +502,20 @@ def fit_nurbs(
         from .interfaces import fit_shared
 
         members = [cleaned[k] for k in group]
-        got = fit_shared(members, [s for s in sheets if s.parts[0] in {m[0] for m in members}],
-                         [shared[k] for k in group], fit_one=fit_one, clean=_clean_surface, lo=lo, hi=hi,
-                         tolerance_mm=tol, patch_size_mm=patch_size_mm, max_volume_error=max_volume_error,
-                         report=report)
+        try:
+            got = fit_shared(members, [s for s in sheets if s.parts[0] in {m[0] for m in members}],
+                             [shared[k] for k in group], fit_one=fit_one, clean=_clean_surface, lo=lo, hi=hi,
+                             tolerance_mm=tol, patch_size_mm=patch_size_mm, max_volume_error=max_volume_error,
+                             report=report)
+        except SolidFitError as exc:
+            if shared_interfaces is True:
+                raise
+            # automatic: the parts fitted one by one, the record saying why their interfaces are not shared
+            got = {}
+            for j, (name, tri, points, faces) in enumerate(members):
+                a = lo + (hi - lo) * j / len(members)
+                solid, ctrl, rec = fit_one(name, tri, points, faces, a, a + (hi - lo) / len(members))
+                got[name] = (solid, ctrl, {**rec, "shared_interfaces_refused": str(exc)})
         for name, (solid, ctrl, rec) in got.items():
             solids[name], control[name], record[name] = solid, ctrl, rec
     solids = {n: solids[n] for n in names}  # the input's order

@@ -94,10 +94,14 @@ def test_find_sheets_of_label_surfaces(halves):
 def test_shared_interfaces_refusals(halves):
     fold = label_surfaces(array_to_image(_labels("fold")), gap_voxels=0)
     with pytest.raises(SolidFitError, match="'label1'.*'label2' is not a height field"):
-        fit_nurbs(fold, patch_size_mm=3.0)
+        fit_nurbs(fold, patch_size_mm=3.0, shared_interfaces=True)
     three = label_surfaces(array_to_image(_labels("three")), gap_voxels=0)
     with pytest.raises(SolidFitError, match="meets another sheet inside the parts"):
-        fit_nurbs(three, patch_size_mm=3.0)
+        fit_nurbs(three, patch_size_mm=3.0, shared_interfaces=True)
+    # automatic: such parts are fitted one by one, the record says why
+    model = fit_nurbs(three, patch_size_mm=3.0, max_refinements=0)
+    assert model.names == ["label1", "label2", "label3"]
+    assert all("meets another sheet" in r["shared_interfaces_refused"] for r in model.record.values())
     apart = {"a": halves[1], "b": halves[2].translate((0.0, 0.0, 30.0))}
     with pytest.raises(InputError, match="share no sheet"):
         fit_nurbs(apart, patch_size_mm=3.0, shared_interfaces=True)
