@@ -166,7 +166,7 @@ def cases(skip_cranium: bool, skip_lumbar: bool = False, only: str | None = None
         sheets = surface.smooth_windowed_sinc(surface.marching_cubes_labels(two.labels), n_iter=50, pass_band=0.02)
         parts = {two.names[k]: p for k, p in surface.split_labels(sheets).items()}
         parts = {k: surface.decimate(p, target_reduction=0.5) for k, p in parts.items()}
-        yield ("two vertebrae + disc, one by one", parts,
+        yield ("two vertebrae + disc, one by one", (parts, {"shared_interfaces": False}),
                "data.two_vertebrae(), marching_cubes_labels + windowed sinc, split per label, decimate 50 % per "
                "part (the sheets no longer shared: each part fitted on its own)")
     if wanted("two vertebrae + disc, shared"):

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyvista as pv
 
-from ..errors import SolidFitError
+from ..errors import InputError, SolidFitError
 from . import occ as _occ
 
 __all__ = ["Sheet", "find_sheets", "touching_groups", "union_surface", "check_rims", "fit_sheet", "split_solid",
@@ -463,7 +463,14 @@ def fit_shared(members: list, sheets: list[Sheet], shared: list[np.ndarray], *, 
     names = [m[0] for m in members]
     plain = [(m[0], m[2], m[3]) for m in members]
     union_name = "+".join(names)
-    union, upts, ufaces = clean(union_name, union_surface(plain, shared))
+    try:
+        union, upts, ufaces = clean(union_name, union_surface(plain, shared))
+    except InputError as exc:  # triangles shared here and there (parts decimated one by one), not whole sheets
+        raise SolidFitError(
+            f"the parts {', '.join(map(repr, names))} share triangles, but without them they do not make one closed "
+            f"surface ({str(exc).split(': ', 1)[-1].split('. ')[0]}): give the surfaces of ctkit.surface.label_surfaces "
+            "(whole shared sheets), or fit them with shared_interfaces=False"
+        ) from None
     check_rims(sheets, union)
     t0 = time.perf_counter()
     # the sheets' faces first: a sheet that cannot be one face is refused before the union's fit

@@ -102,6 +102,19 @@ def test_shared_interfaces_refusals(halves):
     model = fit_nurbs(three, patch_size_mm=3.0, max_refinements=0)
     assert model.names == ["label1", "label2", "label3"]
     assert all("meets another sheet" in r["shared_interfaces_refused"] for r in model.record.values())
+    # the middle of the sheet moved 0.05 mm in one part only: triangles shared at the rim, not a whole sheet
+    upper = halves[2].copy()
+    pts = np.asarray(upper.points).copy()
+    on_sheet = np.unique(upper.regular_faces[np.asarray(upper.cell_data["neighbour"]) == 1])
+    centre = pts[on_sheet].mean(axis=0)
+    lifted = on_sheet[np.linalg.norm(pts[on_sheet] - centre, axis=1) < 3.0]
+    pts[lifted, 2] += 0.05
+    upper.points = pts
+    torn = {"a": halves[1], "b": upper}
+    with pytest.raises(SolidFitError, match="share triangles, but without them"):
+        fit_nurbs(torn, patch_size_mm=3.0, shared_interfaces=True)
+    model = fit_nurbs(torn, patch_size_mm=3.0, max_refinements=0)
+    assert model.names == ["a", "b"] and "share triangles" in model.record["a"]["shared_interfaces_refused"]
     apart = {"a": halves[1], "b": halves[2].translate((0.0, 0.0, 30.0))}
     with pytest.raises(InputError, match="share no sheet"):
         fit_nurbs(apart, patch_size_mm=3.0, shared_interfaces=True)
