@@ -123,13 +123,14 @@ def shutdown_kernels(url: str, token: str) -> None:
 
 
 @contextlib.contextmanager
-def lab_server(tmp_path: Path, *, drop_env=()):
+def lab_server(tmp_path: Path, *, drop_env=(), settings=None):
     """A private JupyterLab on 127.0.0.1 (random port, token) until the block ends: ``{url, token, root, tmp}``.
 
     Comms over subshells are on, whatever this Lab's default (4.6: on, 4.7:
     off). ``drop_env`` names variables the server and its kernels must not
     inherit (``MPLBACKEND``, ``VTK_DEFAULT_OPENGL_WINDOW``...: a lecturer's
-    JupyterLab has none of the test process's choices).
+    JupyterLab has none of the test process's choices). ``settings`` are
+    further JupyterLab setting overrides (plugin id -> values).
     """
     root = tmp_path / "root"
     root.mkdir()
@@ -138,8 +139,9 @@ def lab_server(tmp_path: Path, *, drop_env=()):
     app_settings = tmp_path / "app_settings"
     for d in (*dirs.values(), app_settings):
         d.mkdir()
-    (app_settings / "overrides.json").write_text(json.dumps(
-        {"@jupyterlab/apputils-extension:kernels-settings": {"commsOverSubshells": "perCommTarget"}}))
+    overrides = {"@jupyterlab/apputils-extension:kernels-settings": {"commsOverSubshells": "perCommTarget"},
+                 **(settings or {})}
+    (app_settings / "overrides.json").write_text(json.dumps(overrides))
     env = server_env(dirs)
     for name in drop_env:
         env.pop(name, None)
@@ -181,6 +183,14 @@ def pixels(locator) -> np.ndarray:
     from PIL import Image
 
     return np.asarray(Image.open(io.BytesIO(locator.screenshot())).convert("RGB")).astype(np.int16)
+
+
+def wait_slice_drawn(locator, what: str = "the slice viewer", timeout: float = 30.0) -> None:
+    """Wait for a slice view's first frame (the slice, not the black canvas); fail naming ``what``."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and pixels(locator).std() < 10:
+        time.sleep(0.1)
+    assert pixels(locator).std() >= 10, f"the slice never showed in {what}"
 
 
 def changed(a: np.ndarray, b: np.ndarray) -> float:

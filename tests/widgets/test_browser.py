@@ -18,7 +18,8 @@ import time
 import numpy as np
 import pytest
 
-from tests.widgets._browser import KERNEL_EXEC, changed, chromium, lab_server, open_in_lab, pixels, write_notebook
+from tests.widgets._browser import (
+    KERNEL_EXEC, changed, chromium, lab_server, open_in_lab, pixels, wait_slice_drawn, write_notebook)
 
 _changed, _pixels = changed, pixels
 NOTEBOOK_CELLS = [
@@ -118,14 +119,6 @@ def _move_slider(page, readout, view3d, overlay, text: str, timeout: float = 20.
     return seen
 
 
-def _wait_slice_drawn(overlay, timeout: float = 30.0) -> None:
-    """Wait for the slice viewer's first frame (the slice, not the black figure)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and _pixels(overlay).std() < 10:
-        time.sleep(0.1)
-    assert _pixels(overlay).std() >= 10, "the slice never showed in the slice viewer"
-
-
 def _background_fraction(rgb: np.ndarray) -> float:
     """Share of the scene's white background: a frame drawn from the wrong thread is noise."""
     return float((rgb.min(axis=2) > 245).mean())
@@ -140,7 +133,7 @@ def test_threshold_slider_updates_views_in_jupyterlab(lab):
         readout = page.locator(".ctkit-threshold-range .widget-readout")
         view3d.wait_for(state="visible", timeout=60_000)
         page.wait_for_function(OVERLAY_READY, timeout=30_000)
-        _wait_slice_drawn(overlay)
+        wait_slice_drawn(overlay)
         assert readout.inner_text().replace(" ", "") == "226–3071"
 
         # 1. the kernel's own routing (main shell with ipykernel 7.4)

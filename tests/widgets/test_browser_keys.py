@@ -35,7 +35,8 @@ import time
 import numpy as np
 import pytest
 
-from tests.widgets._browser import KERNEL_EXEC, chromium, lab_server, open_in_lab, pixels, write_notebook
+from tests.widgets._browser import (
+    KERNEL_EXEC, chromium, lab_server, open_in_lab, pixels, wait_slice_drawn, write_notebook)
 from tests.widgets.test_browser_slices import ARM
 
 pytestmark = pytest.mark.slow
@@ -135,10 +136,7 @@ def test_figures_keys_speed_overlay_lambda_and_no_stderr_in_one_jupyterlab_page(
         page = open_in_lab(ctx, lab, "keys.ipynb")
         canvas = page.locator(CANVAS).first
         canvas.wait_for(state="visible", timeout=60_000)
-        end = time.monotonic() + 30
-        while time.monotonic() < end and pixels(canvas).std() < 10:
-            time.sleep(0.1)
-        assert pixels(canvas).std() > 10, "the snake's slice never showed"
+        wait_slice_drawn(canvas, "the snake's view")
         cells = page.locator(".jp-Notebook .jp-CodeCell")
         n_cells = cells.count()
 

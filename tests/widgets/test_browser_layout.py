@@ -16,17 +16,13 @@ widget into ``notebooks/figures/`` (the pictures the README shows). Every
 request that would leave 127.0.0.1 is refused.
 """
 
-import json
 import os
-import secrets
 import shutil
 import time
 
 import pytest
 
-from tests.widgets._browser import (
-    REPO, chromium, free_port, jupyterlab_command, local_only, open_in_lab, server, server_env, shutdown_kernels,
-    write_notebook)
+from tests.widgets._browser import REPO, chromium, lab_server, local_only, open_in_lab, write_notebook
 
 pytestmark = pytest.mark.slow
 
@@ -120,22 +116,10 @@ def lab(tmp_path):
     cell is measured as it would be on screen."""
     if shutil.which("chromium") is None:
         pytest.fail("Debian chromium not found: run `bash binder/setup.sh` (installs it)")
-    root = tmp_path / "root"
-    root.mkdir()
-    dirs = {k: tmp_path / k.lower() for k in ("JUPYTER_CONFIG_DIR", "JUPYTER_RUNTIME_DIR", "JUPYTER_DATA_DIR",
-                                              "JUPYTERLAB_SETTINGS_DIR", "JUPYTERLAB_WORKSPACES_DIR", "IPYTHONDIR")}
-    app_settings = tmp_path / "app_settings"
-    for d in (*dirs.values(), app_settings):
-        d.mkdir()
-    (app_settings / "overrides.json").write_text(json.dumps({
-        "@jupyterlab/notebook-extension:tracker": {"windowingMode": "none"},
-        "@jupyterlab/apputils-extension:notification": {"fetchNews": "false", "checkForUpdates": False}}))
-    port, token = free_port(), secrets.token_hex(16)
-    url = f"http://127.0.0.1:{port}"
-    with server(jupyterlab_command(port, token, root, app_settings), cwd=root, env=server_env(dirs),
-                log_path=tmp_path / "lab.log", ready_url=f"{url}/api/status?token={token}", what="JupyterLab",
-                on_stop=lambda: shutdown_kernels(url, token)):
-        yield {"url": url, "token": token, "root": root, "tmp": tmp_path}
+    with lab_server(tmp_path, settings={
+            "@jupyterlab/notebook-extension:tracker": {"windowingMode": "none"},
+            "@jupyterlab/apputils-extension:notification": {"fetchNews": "false", "checkForUpdates": False}}) as lab:
+        yield lab
 
 
 def _wait_rendered(page, name: str, timeout: float = 120.0) -> None:

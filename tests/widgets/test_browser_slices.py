@@ -20,8 +20,7 @@ import time
 
 import pytest
 
-from tests.widgets._browser import KERNEL_EXEC, REPO, chromium, open_in_lab, write_notebook
-from tests.widgets._browser import pixels as _pixels
+from tests.widgets._browser import KERNEL_EXEC, REPO, chromium, open_in_lab, wait_slice_drawn, write_notebook
 from tests.widgets.test_browser import lab  # noqa: F401 - a fixture
 
 pytestmark = pytest.mark.slow
@@ -103,10 +102,7 @@ def test_slice_zoom_pan_window_and_crosshair_latencies_in_jupyterlab(lab):  # no
         page = open_in_lab(ctx, lab, "slices.ipynb")
         canvas = page.locator(CANVAS).first
         canvas.wait_for(state="visible", timeout=60_000)
-        end = time.monotonic() + 30
-        while time.monotonic() < end and _pixels(canvas).std() < 10:
-            time.sleep(0.1)
-        assert _pixels(canvas).std() > 10, "the slice never showed"
+        wait_slice_drawn(canvas)
         box = canvas.bounding_box()
         cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
         page.mouse.click(cx, cy)  # focus the canvas for its keys

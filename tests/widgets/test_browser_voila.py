@@ -30,7 +30,8 @@ import pytest
 from tests.widgets._browser import REPO, chromium, free_port, local_only, server, server_env, write_notebook
 from tests.widgets._browser import changed as _changed
 from tests.widgets._browser import pixels as _pixels
-from tests.widgets.test_browser import OVERLAY, OVERLAY_READY, _background_fraction, _move_slider, _wait_slice_drawn
+from tests.widgets._browser import wait_slice_drawn
+from tests.widgets.test_browser import OVERLAY, OVERLAY_READY, _background_fraction, _move_slider
 
 pytestmark = pytest.mark.slow
 
@@ -136,7 +137,7 @@ def test_threshold_slider_updates_views_in_voila(voila, offline_page):
     readout = page.locator(".ctkit-threshold-range .widget-readout")
     view3d.wait_for(state="visible", timeout=60_000)
     page.wait_for_function(OVERLAY_READY, timeout=30_000)
-    _wait_slice_drawn(overlay)
+    wait_slice_drawn(overlay)
     assert readout.inner_text().replace(" ", "") == "226–3071"
     first = _background_fraction(_pixels(view3d))
 
