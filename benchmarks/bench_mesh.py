@@ -19,8 +19,9 @@ machine is shared, so the load average is printed with the figures.
 
 The Gmsh engine (``engine="gmsh"``: the surface remeshed at the edge length and
 filled by HXT, Netgen optimisation) runs on the same surface in the same run,
-at 1.0 mm and at fTetWild's default element count (h scaled from the 1.0 mm run by
-(n / n)^(1/3) towards the defaults' first count + 7 %), each run as often as
+at 1.0 mm (on its default one thread, and on two) and at fTetWild's default
+element count (h scaled from the 1.0 mm run by (n / n)^(1/3) towards the
+defaults' first count + 7 %), each run as often as
 the defaults and interleaved with them; CPU is the mesher worker's CPU time over its
 threads, the fairer ratio when other jobs load the machine. Then both engines mesh the
 two-vertebrae + disc phantom at its default facet gap (three conformal parts
@@ -285,8 +286,10 @@ def main(argv=None) -> int:
         cases = cases[:2]
     have_gmsh = gmsh_version() is not None
     gmsh_10 = ("Gmsh (HXT + Netgen), h 1.0 mm", "gmsh", dict(edge_length=1.0))
+    # Gmsh's default is one thread (ctkit.mesh.gmsh_meshing.GMSH_SURFACE_THREADS); the same on two beside it
+    gmsh_10_2 = ("Gmsh, h 1.0 mm, 2 threads", "gmsh", dict(edge_length=1.0, num_threads=2))
     if have_gmsh:
-        cases.append(gmsh_10)
+        cases += [gmsh_10, gmsh_10_2]
     else:
         print("Gmsh rows left out: the [gmsh] extra is not installed")
     runs: dict[str, list] = {}
@@ -309,7 +312,7 @@ def main(argv=None) -> int:
         matched = (f"Gmsh, h {h:.2f} mm (defaults' count)", "gmsh", dict(edge_length=h))
         cases.append(matched)
         run_all([matched])
-        again += [gmsh_10, matched]
+        again += [gmsh_10, gmsh_10_2, matched]
     # the defaults, the fast preset and Gmsh again, interleaved, so that they see the same load
     run_all(again * (max(args.repeats, 1) - 1))
     rows = []
@@ -370,9 +373,11 @@ def main(argv=None) -> int:
             wall, cpu = default["t"] / r["t"], default["cpu"] / r["cpu"]
             verdict = ", ".join(f"{'met' if good and x >= 10 else 'NOT met'} by {what}"
                                 for what, x in (("wall", wall), ("CPU", cpu)))
-            print(f"  Gmsh vs fTetWild defaults ({r['label']}): {wall:.1f}x wall, {cpu:.1f}x CPU (medians), "
+            print(f"  Gmsh vs fTetWild defaults ({r['label']}): {wall:.1f}x wall ({r['t']:.1f} vs {default['t']:.1f} s), "
+                  f"{cpu:.1f}x CPU ({r['cpu']:.1f} vs {default['cpu']:.1f} s) (medians), "
                   f"{r['n_range'][0]}..{r['n_range'][1]} vs {default['n_range'][0]}..{n_most} elements, "
-                  f"{r['err_max']} errors, {r['warn_pct']:.3f}% warnings -> {verdict} (>= 10x at >= the element count)")
+                  f"{r['err_max']} errors, {r['warn_pct']:.3f}% warnings, min dihedral {r['min_dih']:.1f} vs "
+                  f"{default['min_dih']:.1f} deg -> {verdict} (>= 10x at >= the most elements of the defaults' runs)")
 
     if have_gmsh and not args.skip_two:
         two_section()

@@ -25,9 +25,11 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
+import time
 from collections import deque
 
 import numpy as np
@@ -67,22 +69,23 @@ if job["kind"] == "surface":
     if remesh:
         gmsh.model.mesh.classifySurfaces(math.pi, True, True, math.pi)
         gmsh.model.mesh.createGeometry()
-    # which parts each new surface bounds: its triangles' nodes are the input's
-    key = {}
-    for g, row in enumerate(group_parts):
-        for tri in faces[group == g]:
-            key[tuple(sorted(int(x) for x in tri + 1))] = g
+    # which parts each new surface bounds: its triangles' nodes are the input's (looked up as sorted
+    # node triples, one 24-byte key per triangle)
+    def rows(t):
+        return np.ascontiguousarray(np.sort(np.asarray(t, dtype=np.int64).reshape(-1, 3), axis=1)).view(
+            np.dtype((np.void, 24))).ravel()
+    keys = rows(faces + 1)
+    order = np.argsort(keys)
+    keys = keys[order]
     loops = {i: [] for i in range(len(names))}
     for dim, stag in gmsh.model.getEntities(2):
         _, _, enodes = gmsh.model.mesh.getElements(2, stag)
-        votes = {}
-        for tri in np.asarray(enodes[0], dtype=np.int64).reshape(-1, 3)[:50]:
-            g = key.get(tuple(sorted(int(x) for x in tri)))
-            if g is not None:
-                votes[g] = votes.get(g, 0) + 1
-        if not votes:
+        q = rows(enodes[0])
+        at = np.minimum(np.searchsorted(keys, q), len(keys) - 1)
+        hit = group[order[at[keys[at] == q]]]
+        if not len(hit):
             raise SystemExit("a classified surface matches no input triangle")
-        g = max(votes, key=votes.get)
+        g = int(np.bincount(hit).argmax())
         for part in group_parts[g]:
             if part >= 0:
                 loops[part].append(stag)
@@ -152,8 +155,27 @@ for key, value in (("Mesh.MeshSizeMax", h), ("Mesh.MeshSizeMin", h * float(job["
                    ("General.NumThreads", int(job["threads"]))):
     gmsh.option.setNumber(key, value)
 t1 = time.perf_counter()
-print("CTKIT_PROGRESS 0.15 meshing the surfaces", flush=True)
-gmsh.model.mesh.generate(2)
+print("CTKIT_PROGRESS 0.15 meshing the surfaces and the volumes (HXT) and optimising", flush=True)
+gmsh.logger.start()
+
+
+def generate3():
+    try:
+        gmsh.model.mesh.generate(3)
+    except Exception as exc:  # noqa: BLE001 - HXT stopped; the surface mesh is kept for coinciding()
+        return exc
+    return None
+
+
+# one call meshes the curves, the surfaces and the volumes: generate(3) after generate(2) meshes the
+# (discrete) surfaces again, Gmsh not counting them as meshed (0.7 s of 3 s on the vertebra phantom). A
+# surface mesh that needs repairing (below) is made again in a second run of this program, surfaces first
+# (Gmsh meshes nothing more once HXT has stopped)
+two_pass = bool(job.get("two_pass")) or job["kind"] != "surface"
+if two_pass:
+    gmsh.model.mesh.generate(2)
+else:
+    failed = generate3()
 
 
 def coinciding():
@@ -180,9 +202,15 @@ def coinciding():
 
 
 # where two surfaces meet at a thin wedge, both can get the same ear triangle at a bend of their common
-# curves (HXT then stops: "Found two overlapping facets"); mesh finer around those places and again
+# curves (HXT then stops: "Found two overlapping facets"); mesh the surfaces finer around those places and
+# again, then the volumes
 n_repaired = 0
-if job["kind"] == "surface":
+t2 = time.perf_counter()
+if not two_pass and len(coinciding()):
+    print("CTKIT_TWO_PASS", flush=True)
+    gmsh.finalize()
+    sys.exit(4)
+if two_pass and job["kind"] == "surface":
     for attempt in range(3):
         spots = coinciding()
         if not len(spots):
@@ -203,10 +231,18 @@ if job["kind"] == "surface":
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(fine, gmsh.option.getNumber("Mesh.MeshSizeMin")))
         gmsh.model.mesh.clear()
         gmsh.model.mesh.generate(2)
-t2 = time.perf_counter()
-print("CTKIT_PROGRESS 0.45 meshing the volumes (HXT) and optimising", flush=True)
-gmsh.model.mesh.generate(3)
+if two_pass:
+    print("CTKIT_PROGRESS 0.45 meshing the volumes (HXT) and optimising", flush=True)
+    gmsh.model.mesh.generate(3)
+elif failed is not None:
+    raise failed
 t3 = time.perf_counter()
+# the wall seconds of Gmsh's last surface and volume meshing, from its log
+done = {}
+for line in gmsh.logger.get():
+    if line.startswith("Info: Done meshing ") and "(Wall " in line:
+        done[line.split()[3]] = float(line.split("(Wall ")[1].split("s")[0])
+gmsh.logger.stop()
 tags, coords, _ = gmsh.model.mesh.getNodes()
 index = np.zeros(int(tags.max()) + 1, dtype=np.int64)
 index[tags.astype(np.int64)] = np.arange(len(tags))
@@ -231,8 +267,9 @@ except (OSError, StopIteration, ValueError):
     pass
 print("CTKIT_DONE " + json.dumps({"version": version, "names": names, "seconds": time.perf_counter() - t0,
                                   "cpu_seconds": time.process_time(), "peak_memory_mb": peak,
-                                  "geometry_seconds": t1 - t0, "surface_seconds": t2 - t1, "n_repaired": n_repaired,
-                                  "volume_seconds": t3 - t2}), flush=True)
+                                  "geometry_seconds": t1 - t0, "surface_seconds": done.get("2D", 0.0),
+                                  "volume_seconds": done.get("3D", 0.0), "repair_seconds": t3 - t2,
+                                  "n_repaired": n_repaired}), flush=True)
 """
 
 
@@ -250,11 +287,22 @@ def _require() -> None:
         raise MissingDependencyError(f'engine="gmsh" needs Gmsh (GPL-2.0-or-later): {INSTALL_HINT}')
 
 
+def _children_cpu() -> float:
+    use = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return use.ru_utime + use.ru_stime
+
+
 def _run(job: dict, progress) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     tail: deque[str] = deque(maxlen=20)
     info = refused = None
+    two_pass = False
+    t_start, cpu_start = time.perf_counter(), _children_cpu()
+    env = dict(os.environ)
+    # threads waiting at OpenMP barriers sleep instead of spinning: on a loaded machine spinning threads took
+    # the cores from the working ones (vertebra phantom, 2 threads at load 1.8: 5.5 s spinning, 3.4 s passive)
+    env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     with subprocess.Popen(
-        [sys.executable, "-c", _WORKER, json.dumps(job)], cwd=job["tmp"], stdout=subprocess.PIPE,
+        [sys.executable, "-c", _WORKER, json.dumps(job)], cwd=job["tmp"], env=env, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True, errors="replace", bufsize=1,
     ) as proc:
         try:
@@ -263,6 +311,8 @@ def _run(job: dict, progress) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]
                 line = line.rstrip()
                 if line.startswith("CTKIT_DONE "):
                     info = json.loads(line[len("CTKIT_DONE "):])
+                elif line == "CTKIT_TWO_PASS":
+                    two_pass = True
                 elif line.startswith("CTKIT_REFUSED "):
                     refused = json.loads(line[len("CTKIT_REFUSED "):])
                 elif line.startswith("CTKIT_PROGRESS "):
@@ -275,6 +325,15 @@ def _run(job: dict, progress) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]
             proc.kill()
             proc.wait()
             raise
+    if two_pass and not job.get("two_pass"):
+        # the surface mesh needs repairing: again, the surfaces meshed (and repaired) before the volumes; the
+        # first run's time counted in
+        first = time.perf_counter() - t_start
+        first_cpu = _children_cpu() - cpu_start
+        v, c, lab, info = _run(dict(job, two_pass=True), progress)
+        info.update(seconds=info["seconds"] + first, cpu_seconds=info.get("cpu_seconds", 0.0) + first_cpu,
+                    first_pass_seconds=first)
+        return v, c, lab, info
     if refused is not None:
         pairs = "; ".join(" and ".join(p) for p in refused["pairs"])
         raise InputError(
@@ -374,7 +433,7 @@ def mesh_surfaces_gmsh(parts: list[Part], *, edge_length: float, num_threads: in
         np.savez(inp, points=points, faces=faces, group=group, group_parts=kinds)
         job = dict(kind="surface", input=inp, output=outp, tmp=tmp, names=[p.name for p in parts],
                    edge_length=float(edge_length), min_size_fac=1.0, rim_size_fac=1.0, netgen=bool(netgen),
-                   threads=int(num_threads or os.cpu_count() or 1))
+                   threads=int(num_threads or 1))
         v, c, lab, info = _run(job, progress)
     info["source"] = "surfaces (classifySurfaces + createGeometry, remeshed)"
     info["interfaces"] = int(sum(1 for k in kinds if k[1] >= 0))

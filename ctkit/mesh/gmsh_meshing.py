@@ -29,6 +29,10 @@ ENGINES = ("ftetwild", "gmsh", "auto")
 #: Gmsh's default edge length as a fraction of the bounding-box diagonal: on the vertebra phantom
 #: about the element count of fTetWild's defaults (1 mm, ~44k tetrahedra)
 GMSH_DEFAULT_EDGE_FAC = 1.0 / 75.0
+#: Gmsh's threads for surfaces unless num_threads is given: one thread was faster than two on the 2 shared
+#: cores (vertebra phantom, h 1.0 mm, load 1.8: 3.0 s on one thread, 3.4 s on two, 5.5 s on two whose idle
+#: threads spin; two vertebrae + disc 6.3 s against 7.0 s), and its element count is the same from run to run
+GMSH_SURFACE_THREADS = 1
 
 
 def is_solid_input(obj) -> bool:
@@ -135,7 +139,8 @@ def _finish(v, c, lab, names, info, *, h, order, progress, t_start, requested, r
         gmsh_seconds=float(info.get("seconds", 0.0)),
         gmsh_cpu_seconds=float(info.get("cpu_seconds", 0.0)),
         peak_memory_mb=float(info.get("peak_memory_mb", 0.0)),
-        gmsh_phases={k: float(info[k]) for k in ("geometry_seconds", "surface_seconds", "volume_seconds") if k in info},
+        gmsh_phases={k: float(info[k]) for k in ("geometry_seconds", "surface_seconds", "volume_seconds",
+                                                             "repair_seconds") if k in info},
         trials=trials,
         parts=[dict(name=n, n_elements=int(counts[i])) for i, n in enumerate(names)],
     )
@@ -154,7 +159,7 @@ def mesh_parts_gmsh(parts: list[Part], *, edge_length, target_elements, conforma
         if h0 > p.extent:
             raise ParameterError(f"edge_length {h0:g} mm is larger than part {p.name!r} ({p.extent:.3g} mm across)")
     groups = [parts] if (conformal or len(parts) == 1) else [[p] for p in parts]
-    threads = num_threads or os.cpu_count() or 1
+    threads = num_threads or GMSH_SURFACE_THREADS
 
     def run(h):
         vs, cs, ls, infos, off = [], [], [], [], 0

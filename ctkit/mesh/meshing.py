@@ -154,7 +154,8 @@ def tetrahedralize(
         Refuse open or self-intersecting surfaces (see the module notes).
         ``False`` hands them to fTetWild as they are.
     num_threads : int, optional
-        Threads for fTetWild; default all cores.
+        Threads for fTetWild (default all cores) and Gmsh (default one for
+        surfaces, all cores for solid models).
     progress : callable, optional
         ``progress(fraction, message)`` is called as fTetWild moves through its
         stages (fraction in [0, 1]); returning ``False`` stops the run and raises
