@@ -15,6 +15,7 @@ from .. import validate
 from ..errors import FitCancelled, InputError, ParameterError, SolidFitError  # FitCancelled re-exported from its old home
 from . import occ as _occ
 from .layout import quad_layout
+from .folds import MAX_UNFOLDS, UNFOLD_MEMBRANE, crossing_patches, stiffen_around
 from .patches import fit_patches
 
 __all__ = ["SolidModel", "FitCancelled", "fit_nurbs", "named_surfaces", "drop_collapsed", "missed_vertices"]
@@ -266,6 +267,11 @@ def fit_nurbs(
     surface's own triangles around those places instead of making every
     patch smaller (:func:`missed_vertices`). A surface component collapsed to a point (decimation pinches such
     bubbles off) bounds nothing and is left out (``"dropped_components"``).
+    Patches that fold over each other (layout vertices slid past their
+    neighbours along the surface: the deviation stays small, but the faces
+    cross and a mesher stops there) are found on a grid of each patch and
+    refitted with a stiffer layout around them (``record[part]["unfolds"]``;
+    ``"crossing_patches"`` counts any left, ``"crossing_at"`` says where).
 
     Parameters
     ----------
@@ -429,6 +435,31 @@ def fit_nurbs(
                 factor = 1.3**2 if layout.method == "instant meshes" else \
                     min(max(fit.deviation_max_mm / tol, 1.3**2), 4.0)
                 want = int(math.ceil(layout.n_quads * factor))
+        # patches folded over each other (layout vertices slid past their neighbours): refit with a stiffer
+        # membrane around them (ctkit.solid.folds)
+        report(lo + 0.76 * (hi - lo), f"{name}: checking that no patches cross")
+        crossing, where = crossing_patches(fit.control)
+        unfolds = []
+        weights = np.ones(len(layout.points))
+        factor = UNFOLD_MEMBRANE
+        while len(crossing) and len(unfolds) < MAX_UNFOLDS:
+            n_stiff = stiffen_around(layout.quads, crossing, weights, factor)
+            report(lo + 0.77 * (hi - lo), f"{name}: {len(crossing)} patches cross; refitting with a stiffer layout")
+            t5 = time.perf_counter()
+            try:
+                refit = fit_patches(tri, layout.points, layout.quads, n_rounds=n_rounds, vertex_membrane=weights)
+            except StopIteration:
+                raise FitCancelled(f"fit_nurbs was stopped by the progress callback ({name})") from None
+            after, where_after = crossing_patches(refit.control)
+            unfolds.append({"crossing_patches": int(len(crossing)), "where": [float(x) for x in where[0]],
+                            "membrane_factor": factor, "stiffened_vertices": n_stiff,
+                            "crossing_after": int(len(after)), "deviation_max_mm": refit.deviation_max_mm,
+                            "seconds": time.perf_counter() - t5})
+            if len(after) <= len(crossing):
+                fit, crossing, where = refit, after, where_after
+            factor *= 10.0
+        if unfolds:
+            attempts[-1].update(deviation_max_mm=fit.deviation_max_mm, fit_rounds=fit.rounds)
         report(lo + 0.8 * (hi - lo), f"{name}: sewing {layout.n_quads} patches")
         t3 = time.perf_counter()
         scale = float(np.ptp(points, axis=0).max())
@@ -473,6 +504,9 @@ def fit_nurbs(
             "solid_volume_mm3": float(abs(vol)),
             "volume_error": float(vol_err),
             "patches_over_tolerance": int(off.sum()),
+            "unfolds": unfolds,
+            "crossing_patches": int(len(crossing)),
+            "crossing_at": [float(x) for x in where[0]] if len(crossing) else None,
             "method": f"{layout.method} quad layout; Loop-Schaefer bicubic patches of the Catmull-Clark "
                       "control mesh, point-to-plane least squares; BRepBuilderAPI_Sewing",
         }

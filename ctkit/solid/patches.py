@@ -245,6 +245,7 @@ def fit_patches(
     membrane: float = 1e-3,
     fairness: float = 100.0,
     point_weight: float = 0.05,
+    vertex_membrane: np.ndarray | None = None,
     progress=None,
 ) -> PatchFit:
     """Fit the patches of a quad control mesh to a closed triangle surface.
@@ -266,6 +267,10 @@ def fit_patches(
         (:func:`tangent_plane_operator`), which keeps the patches around them from kinking.
     point_weight : float
         Weight of the point-to-point term beside the point-to-plane one.
+    vertex_membrane : numpy.ndarray, optional
+        Per control-mesh vertex, a factor (>= 1) on its membrane weight: larger
+        where the layout must not slide along the surface (where an earlier fit
+        folded, see :func:`folded_patches`).
     progress : callable, optional
         ``progress(fraction, message)``; returning ``False`` stops (raises ``StopIteration``).
 
@@ -285,7 +290,8 @@ def fit_patches(
                         shape=(nv, nv))
     L = sp.eye(nv, format="csr") - sp.diags(1.0 / np.asarray(adj.sum(axis=1)).ravel()) @ adj
     G = tangent_plane_operator(quads, nv, M)
-    LtL3 = sp.kron((L.T @ L) * (ns * membrane) + (G.T @ G) * fairness, sp.eye(3), format="csr")
+    Wm = sp.eye(nv, format="csr") if vertex_membrane is None else sp.diags(np.asarray(vertex_membrane, np.float64))
+    LtL3 = sp.kron((L.T @ Wm @ L) * (ns * membrane) + (G.T @ G) * fairness, sp.eye(3), format="csr")
     normals = surface.compute_normals(cell_normals=True, point_normals=True, split_vertices=False,
                                       auto_orient_normals=False, consistent_normals=False)
     cell_n = np.asarray(normals.cell_data["Normals"], dtype=np.float64)

@@ -12,7 +12,7 @@ from ..errors import ParameterError
 from . import occ as _occ
 from .model import SolidModel, drop_collapsed, named_surfaces
 
-__all__ = ["SolidReport", "solid_report", "distance_to_surface", "shared_faces", "interface_gaps"]
+__all__ = ["SolidReport", "solid_report", "crossing_faces", "distance_to_surface", "shared_faces", "interface_gaps"]
 
 
 def shared_faces(model: SolidModel) -> dict[tuple[str, str], int]:
@@ -140,6 +140,10 @@ class SolidReport:
     (``gap_mean_mm``/``gap_max_mm``: 0 when they share faces, else measured
     from one part's patches near the neighbour's surface to its patches).
     ``is_closed`` holds when every solid is closed on its own.
+    ``crossing_faces``: faces of a solid that cross one of its other faces
+    (or themselves), found on its tessellation; OpenCascade's validity check
+    does not look for them, and a mesher stops where they are (``crossing_at``:
+    the first place, mm; ``parts[name]["crossing_faces"]`` per part).
     """
 
     n_solids: int
@@ -157,6 +161,8 @@ class SolidReport:
     deviation: dict | None = None
     seam_angle_deg: dict | None = None
     deflection_mm: float | None = None
+    crossing_faces: int | None = None
+    crossing_at: list | None = None
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -185,6 +191,11 @@ class SolidReport:
                          f"max {g['gap_max_mm']:.3f} mm")
             if len(self.parts) > 1:
                 lines.append(line)
+        if self.crossing_faces is not None:
+            lines.append("  no faces cross" if not self.crossing_faces else
+                         f"  {self.crossing_faces} faces cross others, the first around "
+                         f"({self.crossing_at[0]:.1f}, {self.crossing_at[1]:.1f}, {self.crossing_at[2]:.1f}) mm: "
+                         "a mesher stops there")
         if self.seam_angle_deg:
             a = self.seam_angle_deg
             lines.append(f"  seam angle (G1) mean {a['mean']:.2f}, 95% {a['p95']:.2f}, max {a['max']:.2f} deg "
@@ -209,8 +220,33 @@ def _as_model(solid) -> SolidModel:
     raise ParameterError(f"solid must be a ctkit.solid.SolidModel or an OpenCascade shape, got {type(solid).__name__}")
 
 
+def crossing_faces(solid, *, deflection_mm: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+    """Faces of one solid that cross another of its faces (or themselves).
+
+    Found on OpenCascade's tessellation of the whole solid (``deflection_mm``;
+    neighbouring faces share their seams' points, welded here), by
+    :func:`ctkit.surface.intersections.self_intersections`. Returns the face
+    indices (in ``TopExp_Explorer`` order) and the centres (n, 3) of the
+    crossing triangle pairs (mm).
+    """
+    from ..surface.intersections import self_intersections
+    from .folds import weld
+
+    p, t, owner = _occ.triangulate(solid, deflection_mm=deflection_mm)
+    if not len(t):
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    scale = float(np.ptp(p, axis=0).max()) or 1.0
+    t = weld(p, 1e-5 * scale)[t]  # a seam's points, evaluated on each of its two faces
+    keep = (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])
+    t, owner = t[keep], owner[keep]
+    pairs = self_intersections(p, t)
+    if not len(pairs):
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    return np.unique(owner[pairs.ravel()]), p[t[pairs]].mean(axis=(1, 2))
+
+
 def solid_report(solid, *, reference=None, samples: int = 12, deflection_mm: float = 0.005,
-                 seams: bool = True) -> SolidReport:
+                 seams: bool = True, crossings: bool = True) -> SolidReport:
     """Check and measure a solid model, optionally against the surface it was fitted to.
 
     Parameters
@@ -224,6 +260,8 @@ def solid_report(solid, *, reference=None, samples: int = 12, deflection_mm: flo
         Chordal deflection of OpenCascade's tessellation of any other face.
     seams : bool
         Measure the angle between neighbouring patches along their seams.
+    crossings : bool
+        Look for faces that cross each other (:func:`crossing_faces`).
 
     Returns
     -------
@@ -285,6 +323,15 @@ def solid_report(solid, *, reference=None, samples: int = 12, deflection_mm: flo
             if b not in parts[a].get("interfaces", {}):
                 parts[a].setdefault("interfaces", {})[b] = {"shared_faces": 0, **gap}
                 parts[b].setdefault("interfaces", {})[a] = {"shared_faces": 0, **gap}
+    if crossings:
+        n_cross, first = 0, None
+        for name, s in model.solids.items():
+            which, where = crossing_faces(s)
+            parts[name]["crossing_faces"] = int(len(which))
+            n_cross += len(which)
+            if len(which) and first is None:
+                first = [float(x) for x in where[0]]
+        rep.crossing_faces, rep.crossing_at = n_cross, first
     if seams:
         ang = np.concatenate([_seam_angles(s) for s in model.solids.values()]) if model.solids else np.zeros(0)
         if len(ang):
