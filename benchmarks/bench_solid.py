@@ -209,12 +209,32 @@ def cases(skip_cranium: bool, skip_lumbar: bool = False, only: str | None = None
                "max_volume_error=None")
 
 
+def mesh_model(model, h: float) -> None:
+    """Gmsh on the model (its shared faces kept): time, tetrahedra, ABAQUS-style check, conformity."""
+    from ctkit.mesh import check_conformity, check_mesh, meshing_info, tetrahedralize
+
+    t0 = time.perf_counter()
+    try:
+        tets = tetrahedralize(model, engine="gmsh", edge_length=h)
+    except CTKitError as exc:
+        print(f"  Gmsh at h {h:g} mm: refused after {time.perf_counter() - t0:.1f} s: {exc}", flush=True)
+        return
+    info, q = meshing_info(tets), check_mesh(tets)
+    conf = check_conformity(tets)
+    print(f"  Gmsh at h {h:g} mm: {tets.n_cells:,} tetrahedra in {time.perf_counter() - t0:.1f} s (Gmsh "
+          f"{info['gmsh_seconds']:.1f} s: {info.get('source', '')}); ABAQUS-style warnings {q.n_warnings} "
+          f"({q.warnings_pct:.3f} %), errors {q.n_errors}, min dihedral {q.summary()['min_dihedral']:.2f} deg; "
+          f"conformal {'yes' if conf.conformal else 'no'} ({len(conf.interfaces)} interfaces)", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--skip-cranium", action="store_true", help="leave out the head CT's skull and mandible")
     ap.add_argument("--skip-lumbar", action="store_true", help="leave out the real lumbar CT's L3")
     ap.add_argument("--only", default=None, help="fit only the surfaces whose name contains this (e.g. skull)")
     ap.add_argument("--thin-plates", action="store_true", help="only the thin-plate series (why thin bone fails)")
+    ap.add_argument("--mesh", type=float, default=None, metavar="H",
+                    help="also mesh each model of several parts with Gmsh at edge length H mm (minutes)")
     args = ap.parse_args()
     print(f"bench_solid: {load()}")
     if args.thin_plates:
@@ -265,6 +285,10 @@ def main() -> None:
                   f"solid->surface {d['mean_mm']:.4f} / {d['p95_mm']:.4f} / {d['max_mm']:.4f} mm, "
                   f"surface->solid {d['reverse_mean_mm']:.4f} / {d['reverse_p95_mm']:.4f} / "
                   f"{d['reverse_max_mm']:.4f} mm (mean / 95 % / max)")
+            unf = [u for r in rec for u in r.get("unfolds", [])]
+            print(f"  crossing faces (solid_report) {rep.crossing_faces}"
+                  + (f"; folds refitted: {', '.join(str(u['crossing_patches']) + ' -> ' + str(u['crossing_after']) + ' patches (' + format(u['seconds'], '.1f') + ' s)' for u in unf)}"
+                     if unf else "; no fold to refit"))
             print(f"  seam angle mean {a['mean']:.2f}, 95 % {a['p95']:.2f}, max {a['max']:.1f} deg; STEP "
                   f"{path.stat().st_size / 1e6:.1f} MB, write {t2 - t1:.1f} s, read {t3 - t2:.1f} s, "
                   f"volume after the round trip {same:.1e} off")
@@ -285,6 +309,8 @@ def main() -> None:
                               f"surface; sheet faces' largest deviation {sheets}; sheet faces {r['interface_s']:.1f} s, "
                               f"cut and pieces assigned {r['split_s']:.1f} s ({r['cut_attempts']} attempt(s), faces "
                               f"{r['interfaces'][0]['margin_mm']:.2g} mm past the sheets)")
+            if args.mesh and isinstance(surf, dict) and len(surf) > 1:
+                mesh_model(model, args.mesh)
             rows.append((name, tris, rep.n_patches, t_fit, str(rep.is_valid and rep.is_closed), rep.volume_error,
                          d["mean_mm"], d["p95_mm"], max(d["max_mm"], d["reverse_max_mm"]), a["p95"]))
     print(f"\nsummary ({load()}):")

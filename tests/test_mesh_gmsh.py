@@ -72,12 +72,12 @@ def test_gmsh_meshes_a_step_solid(tmp_path, ball):
     model = solid.fit_nurbs(ball, patch_size_mm=4.0)
     m = tetrahedralize(model, engine="gmsh", edge_length=2.0)
     info = meshing_info(m)
-    assert info["engine"] == "gmsh" and "STEP" in info["source"]
+    assert info["engine"] == "gmsh" and "solid model" in info["source"]
     assert m.volume == pytest.approx(4 / 3 * np.pi * 1000.0, rel=0.02)
     assert check_mesh(m).n_errors == 0
     path = solid.write_step(model, tmp_path / "ball.step")
     m2 = tetrahedralize(path, engine="auto", edge_length=2.0)
-    assert meshing_info(m2)["engine"] == "gmsh"
+    assert meshing_info(m2)["engine"] == "gmsh" and "STEP solid (ball.step" in meshing_info(m2)["source"]
     assert m2.volume == pytest.approx(m.volume, rel=0.01)
 
 

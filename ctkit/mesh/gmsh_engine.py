@@ -128,7 +128,9 @@ else:
     # the solid (index in the file) each volume comes from: fragmenting touching solids makes their shared
     # faces one; overlapping solids would give their overlap as a volume of its own, in both
     parents = {vtag: [k] for k, (_, vtag) in enumerate(vols)}
-    if len(vols) > 1:
+    # a model whose solids were cut from one union (ctkit.solid.fit_nurbs) comes as a BRep with its shared
+    # faces kept: fragmenting would only redo that cut (minutes for thousands of faces)
+    if len(vols) > 1 and job.get("fragment", True):
         _, pieces = gmsh.model.occ.fragment(vols[:1], vols[1:])
         parents = {}
         for k, children in enumerate(pieces[:len(vols)]):
@@ -150,7 +152,7 @@ for key, value in (("Mesh.MeshSizeMax", h), ("Mesh.MeshSizeMin", h * float(job["
                    ("Mesh.MeshSizeFromPoints", 0), ("Mesh.Algorithm3D", int(job.get("algorithm3d", 10))),
                    # at least 4 segments per curve: a small interface patch bounded by the same curves
                    # as its neighbours would otherwise be meshed with their very triangles
-                   ("Mesh.MinimumCurveNodes", 5),
+                   ("Mesh.MinimumCurveNodes", int(job.get("min_curve_nodes", 5))),
                    ("Mesh.Optimize", 1), ("Mesh.OptimizeNetgen", int(job["netgen"])),
                    ("General.NumThreads", int(job["threads"]))):
     gmsh.option.setNumber(key, value)
@@ -441,14 +443,21 @@ def mesh_surfaces_gmsh(parts: list[Part], *, edge_length: float, num_threads: in
 
 
 def mesh_step_gmsh(path: str, *, names: list[str] | None, edge_length: float, num_threads: int,
-                   netgen: bool = True, progress=lambda f, m: None):
-    """Tetrahedra of the solids of a STEP file by Gmsh's OpenCascade kernel."""
+                   netgen: bool = True, progress=lambda f, m: None, fragment: bool = True):
+    """Tetrahedra of the solids of a STEP (or OpenCascade BRep) file by Gmsh's OpenCascade kernel.
+
+    ``fragment=False`` takes the solids' shared faces as they are (a BRep of solids cut from one union);
+    else touching solids are fragmented so that they share their faces, and overlapping ones refused."""
     _require()
     with tempfile.TemporaryDirectory(prefix="ctkit-gmsh-") as tmp:
         outp = os.path.join(tmp, "output.npz")
         job = dict(kind="step", input=str(path), output=outp, tmp=tmp, names=list(names or []),
                    edge_length=float(edge_length), min_size_fac=1.0, netgen=bool(netgen),
-                   threads=int(num_threads or os.cpu_count() or 1))
+                   threads=int(num_threads or os.cpu_count() or 1), fragment=bool(fragment))
         v, c, lab, info = _run(job, progress)
-    info["source"] = f"STEP solid ({os.path.basename(str(path))}, Gmsh's OpenCascade kernel)"
+    if str(path).lower().endswith(".brep"):
+        info["source"] = ("solid model (its solids' shared faces kept, " if not fragment else "solid model (") \
+            + "Gmsh's OpenCascade kernel)"
+    else:
+        info["source"] = f"STEP solid ({os.path.basename(str(path))}, Gmsh's OpenCascade kernel)"
     return v, c, lab, info

@@ -190,24 +190,39 @@ def mesh_solid_gmsh(solid, *, edge_length, target_elements, order, num_threads, 
                     requested) -> pv.UnstructuredGrid:
     """Gmsh's OpenCascade kernel on a STEP file or a :class:`ctkit.solid.SolidModel`."""
     threads = num_threads or os.cpu_count() or 1
+    from ..solid import read_step, solid_report
+
     with tempfile.TemporaryDirectory(prefix="ctkit-step-") as tmp:
+        fragment = True
         if isinstance(solid, (str, os.PathLike)):
             path = Path(solid)
             if not path.is_file():
                 raise InputError(f"STEP file {path} does not exist")
             names = None
+            model = read_step(path)
         else:
-            from ..solid import write_step
+            from ..solid import occ as _occ
 
-            path = write_step(solid, Path(tmp) / "model.step")
-            names = list(solid.names)
-        from ..solid import read_step, solid_report
-
-        model = read_step(path)
+            # an OpenCascade BRep keeps the faces the solids share (a STEP gives each body its own copy, and
+            # Gmsh would have to fragment them again: minutes for thousands of patches)
+            model, names = solid, list(solid.names)
+            path = Path(tmp) / "model.brep"
+            _occ.write_brep(model.shape, path)
+            unions = {tuple(r.get("union_of") or ()) for r in (model.record or {}).values()}
+            fragment = not (len(model.solids) == 1 or (len(unions) == 1 and () not in unions and
+                                                       set(next(iter(unions))) == set(names)))
         rep = solid_report(model, seams=False)
         if not (rep.is_valid and rep.is_closed):
             raise InputError(f"{path.name} holds no valid closed solid (valid {rep.is_valid}, closed {rep.is_closed}, "
                              f"{rep.n_free_edges} free edges); Gmsh meshes closed solids only")
+        if rep.crossing_faces:
+            where = ", ".join(f"{n}: {p['crossing_faces']}" for n, p in rep.parts.items() if p.get("crossing_faces"))
+            x, y, z = rep.crossing_at
+            raise InputError(
+                f"{path.name}: faces of a solid cross each other ({where} faces), the first around ({x:.1f}, {y:.1f}, "
+                f"{z:.1f}) mm; Gmsh would stop there. Fit the solid again (ctkit.solid.fit_nurbs refits folded "
+                "patches; a finer or coarser patch_size_mm lays them out anew), or mesh the surfaces instead "
+                "(ctkit.mesh.tetrahedralize of the surface, engine=\"gmsh\")")
         pts = model.tessellate(samples=3).points
         lo, hi = pts.min(0), pts.max(0)
         diag = float(np.linalg.norm(hi - lo))
@@ -215,7 +230,7 @@ def mesh_solid_gmsh(solid, *, edge_length, target_elements, order, num_threads, 
 
         def run(h):
             return mesh_step_gmsh(str(path), names=names or model.names, edge_length=h, num_threads=threads,
-                                  progress=lambda f, m: _emit(progress, 0.02 + 0.9 * f, m))
+                                  progress=lambda f, m: _emit(progress, 0.02 + 0.9 * f, m), fragment=fragment)
 
         _emit(progress, 0.0, "reading the solid")
         h, (v, c, lab, info), trials = _search(run, h0, target)

@@ -136,6 +136,12 @@ def compound(shapes: list):
     return comp
 
 
+def write_brep(shape, path) -> None:
+    """Write a shape as an OpenCascade BRep file (its shared sub-shapes kept shared), for Gmsh."""
+    if not occ().BRepTools.Write_s(shape, str(path)):
+        raise OSError(f"OpenCascade could not write {path}")
+
+
 def _explore(shape, kind) -> list:
     o = occ()
     out = []

@@ -119,3 +119,16 @@ def test_fit_nurbs_records_crossings_it_could_not_fit_out(ball, monkeypatch):
     assert [u["membrane_factor"] for u in rec["unfolds"]] == [UNFOLD_MEMBRANE * 10**i for i in range(3)]
     assert rec["crossing_patches"] >= 1 and len(rec["crossing_at"]) == 3
     assert solid_report(model, seams=False).crossing_faces >= 1
+
+
+def test_gmsh_refuses_a_step_whose_faces_cross_before_meshing(layout, tmp_path):
+    pytest.importorskip("gmsh", reason="the [gmsh] extra is part of the test set-up")
+    from ctkit import mesh
+    from ctkit.errors import InputError
+    from ctkit.solid import write_step
+
+    q = layout.quads
+    bad = occ_module.sew_solid(occ_module.bezier_faces(control_of(fold(layout.points, q), q)), tolerance=1e-5)
+    path = write_step(bad, tmp_path / "folded.step")
+    with pytest.raises(InputError, match=r"folded\.step: faces of a solid cross each other .* Gmsh would stop there"):
+        mesh.tetrahedralize(path, engine="gmsh", edge_length=2.0)

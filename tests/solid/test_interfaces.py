@@ -84,6 +84,21 @@ def test_halves_mesh_conformally_in_gmsh(tmp_path, halves_model):
     assert len(conf.interfaces) == 1 and conf.interfaces[0]["matched"] > 50  # the two sides share their nodes
 
 
+def test_a_model_is_meshed_with_its_shared_faces_as_they_are(halves_model):
+    # tetrahedralize(model) hands Gmsh a BRep that keeps the face the halves share: no fragmenting, and each
+    # volume keeps its part's name (label1 is the lower half, 5.7 mm below label2)
+    pytest.importorskip("gmsh")
+    from ctkit.mesh import check_conformity, meshing_info, tetrahedralize
+
+    mesh = tetrahedralize(halves_model, engine="gmsh", edge_length=3.0)
+    assert "shared faces kept" in meshing_info(mesh)["source"]
+    conf = check_conformity(mesh)
+    assert conf.conformal and len(conf.interfaces) == 1 and conf.interfaces[0]["matched"] > 50
+    part = np.asarray(mesh.cell_data["part"])
+    z = mesh.cell_centers().points[:, 2]
+    assert z[part == 0].mean() + 4.0 < z[part == 1].mean()
+
+
 def test_find_sheets_of_label_surfaces(halves):
     named = [(str(k), np.asarray(p.points, float), np.asarray(p.regular_faces, np.int64)) for k, p in halves.items()]
     sheets, shared = find_sheets(named)
