@@ -12,7 +12,9 @@ either
 - **a STEP solid** (a :class:`ctkit.solid.SolidModel` or a ``.step`` file)
   through Gmsh's OpenCascade kernel, touching solids fragmented so that they
   share their faces (overlapping solids are refused: their overlap would be a
-  volume of its own).
+  volume of its own). A model whose solids were cut from one union goes in
+  as an OpenCascade BRep that keeps the faces they share, and is not
+  fragmented (a STEP gives each body its own copy of them).
 
 The volumes are meshed with HXT (``Mesh.Algorithm3D = 10``) and optimised with
 Gmsh's own and Netgen's optimisers. Gmsh runs in a child process: its global
