@@ -217,3 +217,21 @@ def test_touching_step_solids_are_meshed_conformally_and_overlapping_ones_refuse
     path = solid.write_step({"lower": box(0.0, 12.0), "upper": box(10.0, 20.0)}, tmp_path / "overlap.step")
     with pytest.raises(InputError, match=r"overlap \(lower and upper: 200 mm\^3 inside both\).*coincident faces"):
         tetrahedralize(path, engine="gmsh", edge_length=2.0)
+
+
+def test_a_surface_repair_that_loops_is_stopped_with_a_clear_error(monkeypatch):
+    # the two-vertebrae phantom's surfaces at h 2 mm get coinciding triangles where two sheets meet at a thin
+    # wedge, and Gmsh's surface mesher loops on their repair (over 15 minutes); the watchdog stops it (here
+    # after 1 s instead of max(60 s, 10x the first run))
+    from ctkit import data
+    from ctkit.mesh import gmsh_engine
+    from ctkit.surface import label_surfaces
+
+    two = data.two_vertebrae()
+    parts = {two.names[k]: p for k, p in label_surfaces(two.labels, gap_voxels=1, n_iter=50, pass_band=0.02,
+                                                        target_reduction=0.7, check=False).items()}
+    monkeypatch.setattr(gmsh_engine, "REPAIR_MIN_SECONDS", 1.0)
+    monkeypatch.setattr(gmsh_engine, "REPAIR_FIRST_RUN_FACTOR", 0.0)
+    with pytest.raises(InputError, match=r"did not finish repairing the surface mesh at edge_length=2 mm within 1 s"
+                                         r".*smaller edge_length"):
+        tetrahedralize(parts, engine="gmsh", edge_length=2.0)

@@ -31,6 +31,7 @@ import resource
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections import deque
 
@@ -234,7 +235,9 @@ if two_pass and job["kind"] == "surface":
         background_field = fmin
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(fine, gmsh.option.getNumber("Mesh.MeshSizeMin")))
         gmsh.model.mesh.clear()
+        print(f"CTKIT_REPAIR {attempt + 1} {len(spots)}", flush=True)
         gmsh.model.mesh.generate(2)
+    print("CTKIT_REPAIRED", flush=True)
 if two_pass:
     print("CTKIT_PROGRESS 0.45 meshing the volumes (HXT) and optimising", flush=True)
     gmsh.model.mesh.generate(3)
@@ -296,10 +299,19 @@ def _children_cpu() -> float:
     return use.ru_utime + use.ru_stime
 
 
+#: seconds one repair of a surface mesh (finer triangles where two surfaces meet at a thin wedge) may take,
+#: at least, and in multiples of the first run's time: at coarse sizes Gmsh's surface mesher can loop there
+#: ("Impossible to recover edge"; the two-vertebrae phantom's surfaces at h 1.7-2.5 mm ran for over 15 minutes)
+REPAIR_MIN_SECONDS = 60.0
+REPAIR_FIRST_RUN_FACTOR = 10.0
+
+
 def _run(job: dict, progress) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     tail: deque[str] = deque(maxlen=20)
     info = refused = None
     two_pass = False
+    stalled: list[int] = []
+    watchdog: threading.Timer | None = None
     t_start, cpu_start = time.perf_counter(), _children_cpu()
     env = dict(os.environ)
     # threads waiting at OpenMP barriers sleep instead of spinning: on a loaded machine spinning threads took
@@ -317,6 +329,21 @@ def _run(job: dict, progress) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]
                     info = json.loads(line[len("CTKIT_DONE "):])
                 elif line == "CTKIT_TWO_PASS":
                     two_pass = True
+                elif line.startswith("CTKIT_REPAIR"):
+                    if watchdog is not None:
+                        watchdog.cancel()
+                    watchdog = None
+                    if line != "CTKIT_REPAIRED":
+                        attempt, n_spots = (int(x) for x in line.split()[1:3])
+                        progress(0.3, f"repairing the surface mesh at {n_spots} places (attempt {attempt} of 3)")
+
+                        def stop(_p=proc, _a=attempt):
+                            stalled.append(_a)
+                            _p.kill()
+
+                        watchdog = threading.Timer(float(job.get("repair_limit_s") or REPAIR_MIN_SECONDS), stop)
+                        watchdog.daemon = True
+                        watchdog.start()
                 elif line.startswith("CTKIT_REFUSED "):
                     refused = json.loads(line[len("CTKIT_REFUSED "):])
                 elif line.startswith("CTKIT_PROGRESS "):
@@ -329,12 +356,23 @@ def _run(job: dict, progress) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]
             proc.kill()
             proc.wait()
             raise
+        finally:
+            if watchdog is not None:
+                watchdog.cancel()
+    if stalled:
+        raise InputError(
+            f"Gmsh's surface mesher did not finish repairing the surface mesh at edge_length={job['edge_length']:g} "
+            f"mm within {float(job.get('repair_limit_s') or REPAIR_MIN_SECONDS):.0f} s (attempt {stalled[0]} of 3, where two surfaces meet at "
+            "a thin wedge; at coarse sizes it can loop there): give a smaller edge_length (the two-vertebrae "
+            "phantom meshes at 1.5 mm and below), or engine=\"ftetwild\" (engine=\"auto\" falls back to it)"
+        )
     if two_pass and not job.get("two_pass"):
         # the surface mesh needs repairing: again, the surfaces meshed (and repaired) before the volumes; the
         # first run's time counted in
         first = time.perf_counter() - t_start
         first_cpu = _children_cpu() - cpu_start
-        v, c, lab, info = _run(dict(job, two_pass=True), progress)
+        limit = job.get("repair_limit_s") or max(REPAIR_MIN_SECONDS, REPAIR_FIRST_RUN_FACTOR * first)
+        v, c, lab, info = _run(dict(job, two_pass=True, repair_limit_s=limit), progress)
         info.update(seconds=info["seconds"] + first, cpu_seconds=info.get("cpu_seconds", 0.0) + first_cpu,
                     first_pass_seconds=first)
         return v, c, lab, info
