@@ -219,7 +219,7 @@ def mesh_solid_gmsh(solid, *, edge_length, target_elements, order, num_threads, 
             where = ", ".join(f"{n}: {p['crossing_faces']}" for n, p in rep.parts.items() if p.get("crossing_faces"))
             x, y, z = rep.crossing_at
             raise InputError(
-                f"{path.name}: faces of a solid cross each other ({where} faces), the first around ({x:.1f}, {y:.1f}, "
+                f"{'the solid model' if names else path.name}: faces of a solid cross each other ({where} faces), the first around ({x:.1f}, {y:.1f}, "
                 f"{z:.1f}) mm; Gmsh would stop there. Fit the solid again (ctkit.solid.fit_nurbs refits folded "
                 "patches; a finer or coarser patch_size_mm lays them out anew), or mesh the surfaces instead "
                 "(ctkit.mesh.tetrahedralize of the surface, engine=\"gmsh\")")

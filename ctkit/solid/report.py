@@ -220,12 +220,15 @@ def _as_model(solid) -> SolidModel:
     raise ParameterError(f"solid must be a ctkit.solid.SolidModel or an OpenCascade shape, got {type(solid).__name__}")
 
 
-def crossing_faces(solid, *, deflection_mm: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+def crossing_faces(solid, *, deflection_mm: float = 0.005) -> tuple[np.ndarray, np.ndarray]:
     """Faces of one solid that cross another of its faces (or themselves).
 
     Found on OpenCascade's tessellation of the whole solid (``deflection_mm``;
     neighbouring faces share their seams' points, welded here), by
-    :func:`ctkit.surface.intersections.self_intersections`. Returns the face
+    :func:`ctkit.surface.intersections.self_intersections`. A coarse
+    tessellation crosses where two faces meet at a very sharp angle though the
+    faces do not (0.02 mm found such a pair on the two-vertebrae phantom's
+    coarser model; 0.005 mm, the default, did not). Returns the face
     indices (in ``TopExp_Explorer`` order) and the centres (n, 3) of the
     crossing triangle pairs (mm).
     """
@@ -326,7 +329,7 @@ def solid_report(solid, *, reference=None, samples: int = 12, deflection_mm: flo
     if crossings:
         n_cross, first = 0, None
         for name, s in model.solids.items():
-            which, where = crossing_faces(s)
+            which, where = crossing_faces(s, deflection_mm=deflection_mm)
             parts[name]["crossing_faces"] = int(len(which))
             n_cross += len(which)
             if len(which) and first is None:
