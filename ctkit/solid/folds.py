@@ -29,7 +29,7 @@ from scipy.spatial import cKDTree
 from ..surface.intersections import self_intersections
 from .patches import bezier_basis, grid_triangles
 
-__all__ = ["weld", "crossing_patches", "stiffen_around", "UNFOLD_MEMBRANE", "MAX_UNFOLDS"]
+__all__ = ["weld", "crossing_patches", "stiffen_around", "UNFOLD_MEMBRANE", "MAX_UNFOLDS", "UNFOLD_DEVIATION_SLACK"]
 
 #: membrane factor of a refit's first attempt on the vertices around crossing patches (x10 per further attempt);
 #: on the two-vertebrae phantom's union 10 was enough (45 crossing triangle pairs -> 0) and changed its largest
@@ -37,6 +37,8 @@ __all__ = ["weld", "crossing_patches", "stiffen_around", "UNFOLD_MEMBRANE", "MAX
 UNFOLD_MEMBRANE = 10.0
 #: refits tried before the crossings are left in the record
 MAX_UNFOLDS = 3
+#: a refit is kept while its largest deviation is at most this times the fit's before unfolding (or the tolerance)
+UNFOLD_DEVIATION_SLACK = 1.1
 
 
 def weld(points: np.ndarray, tol: float) -> np.ndarray:

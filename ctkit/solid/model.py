@@ -15,7 +15,7 @@ from .. import validate
 from ..errors import FitCancelled, InputError, ParameterError, SolidFitError  # FitCancelled re-exported from its old home
 from . import occ as _occ
 from .layout import quad_layout
-from .folds import MAX_UNFOLDS, UNFOLD_MEMBRANE, crossing_patches, stiffen_around
+from .folds import MAX_UNFOLDS, UNFOLD_DEVIATION_SLACK, UNFOLD_MEMBRANE, crossing_patches, stiffen_around
 from .patches import fit_patches
 
 __all__ = ["SolidModel", "FitCancelled", "fit_nurbs", "named_surfaces", "drop_collapsed", "missed_vertices"]
@@ -442,6 +442,10 @@ def fit_nurbs(
         unfolds = []
         weights = np.ones(len(layout.points))
         factor = UNFOLD_MEMBRANE
+        # a stiffer layout may follow the surface less closely (a thin process of the real L3: 0.33 -> 0.47 mm
+        # at 10x, 1.2 mm at 1000x): a refit is kept only while it deviates no more than the fit before it did
+        # (or the tolerance), else the fit stays as it was and its crossings are recorded
+        dev_limit = UNFOLD_DEVIATION_SLACK * max(tol, fit.deviation_max_mm)
         while len(crossing) and len(unfolds) < MAX_UNFOLDS:
             n_stiff = stiffen_around(layout.quads, crossing, weights, factor)
             report(lo + 0.77 * (hi - lo), f"{name}: {len(crossing)} patches cross; refitting with a stiffer layout")
@@ -455,8 +459,12 @@ def fit_nurbs(
                             "membrane_factor": factor, "stiffened_vertices": n_stiff,
                             "crossing_after": int(len(after)), "deviation_max_mm": refit.deviation_max_mm,
                             "seconds": time.perf_counter() - t5})
-            if len(after) <= len(crossing):
+            close = refit.deviation_max_mm <= dev_limit
+            unfolds[-1]["accepted"] = bool(close and len(after) <= len(crossing))
+            if unfolds[-1]["accepted"]:
                 fit, crossing, where = refit, after, where_after
+            if not close:
+                break  # stiffer still would only move further from the surface
             factor *= 10.0
         if unfolds:
             attempts[-1].update(deviation_max_mm=fit.deviation_max_mm, fit_rounds=fit.rounds)

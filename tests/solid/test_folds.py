@@ -98,7 +98,7 @@ def test_fit_nurbs_refits_folded_patches_with_a_stiffer_layout(ball, monkeypatch
     rec = model.record["part1"]
     assert len(rec["unfolds"]) == 1 and len(weights) == 1
     first = rec["unfolds"][0]
-    assert first["crossing_patches"] >= 1 and first["crossing_after"] == 0
+    assert first["crossing_patches"] >= 1 and first["crossing_after"] == 0 and first["accepted"]
     assert first["membrane_factor"] == UNFOLD_MEMBRANE and first["stiffened_vertices"] == (weights[0] > 1).sum()
     assert rec["crossing_patches"] == 0 and rec["crossing_at"] is None
     rep = solid_report(model, reference=ball, seams=False)
@@ -132,3 +132,24 @@ def test_gmsh_refuses_a_step_whose_faces_cross_before_meshing(layout, tmp_path):
     path = write_step(bad, tmp_path / "folded.step")
     with pytest.raises(InputError, match=r"folded\.step: faces of a solid cross each other .* Gmsh would stop there"):
         mesh.tetrahedralize(path, engine="gmsh", edge_length=2.0)
+
+
+def test_a_refit_that_moves_off_the_surface_is_not_kept(ball, monkeypatch):
+    # a stiffer layout may follow a thin process less closely (the real L3: 0.33 -> 0.47 mm at 10x): the fit
+    # before unfolding is kept, and its crossings recorded
+    real = model_module.fit_patches
+
+    def fold_then_drift(tri, points, quads, **kw):
+        fit = real(tri, points, quads, **kw)
+        if kw.get("vertex_membrane") is None:
+            v = fold(fit.vertices, quads)
+            return dataclasses.replace(fit, vertices=v, control=control_of(v, quads))
+        far = dict(fit.rounds[-1], to_surface_max_mm=5.0)
+        return dataclasses.replace(fit, rounds=[*fit.rounds[:-1], far])
+
+    monkeypatch.setattr(model_module, "fit_patches", fold_then_drift)
+    model = fit_nurbs(ball, patch_size_mm=4.0, max_deviation_mm=None)
+    rec = model.record["part1"]
+    assert len(rec["unfolds"]) == 1 and rec["unfolds"][0]["accepted"] is False
+    assert rec["unfolds"][0]["deviation_max_mm"] == 5.0 and rec["deviation_max_mm"] < 1.0
+    assert rec["crossing_patches"] >= 1
