@@ -37,8 +37,11 @@ __all__ = ["weld", "crossing_patches", "stiffen_around", "UNFOLD_MEMBRANE", "MAX
 UNFOLD_MEMBRANE = 10.0
 #: refits tried before the crossings are left in the record
 MAX_UNFOLDS = 3
-#: a refit is kept while its largest deviation is at most this times the fit's before unfolding (or the tolerance)
-UNFOLD_DEVIATION_SLACK = 1.1
+#: a refit is kept while its largest deviation is at most this times the fit's before unfolding (or the
+#: tolerance): the two-vertebrae phantom's union refit went from 0.722 to 0.721 mm (kept); the real L3's
+#: (bench_solid) from 0.57 to 0.47 mm at 10x (kept, 74 -> 21 crossing patches), then 1.12 mm at 100x (not
+#: kept; at 1000x it had reached 1.20 mm and the part was refused)
+UNFOLD_DEVIATION_SLACK = 1.02
 
 
 def weld(points: np.ndarray, tol: float) -> np.ndarray:

@@ -442,9 +442,9 @@ def fit_nurbs(
         unfolds = []
         weights = np.ones(len(layout.points))
         factor = UNFOLD_MEMBRANE
-        # a stiffer layout may follow the surface less closely (a thin process of the real L3: 0.33 -> 0.47 mm
-        # at 10x, 1.2 mm at 1000x): a refit is kept only while it deviates no more than the fit before it did
-        # (or the tolerance), else the fit stays as it was and its crossings are recorded
+        # a stiffer layout may follow the surface less closely (the real L3's thin processes: 1.12 mm at 100x,
+        # 1.20 mm at 1000x): a refit is kept only while it deviates no more than the fit before it did (or the
+        # tolerance), else the fit stays as it was and its crossings are recorded
         dev_limit = UNFOLD_DEVIATION_SLACK * max(tol, fit.deviation_max_mm)
         while len(crossing) and len(unfolds) < MAX_UNFOLDS:
             n_stiff = stiffen_around(layout.quads, crossing, weights, factor)
@@ -456,6 +456,7 @@ def fit_nurbs(
                 raise FitCancelled(f"fit_nurbs was stopped by the progress callback ({name})") from None
             after, where_after = crossing_patches(refit.control)
             unfolds.append({"crossing_patches": int(len(crossing)), "where": [float(x) for x in where[0]],
+                            "deviation_before_mm": fit.deviation_max_mm,
                             "membrane_factor": factor, "stiffened_vertices": n_stiff,
                             "crossing_after": int(len(after)), "deviation_max_mm": refit.deviation_max_mm,
                             "seconds": time.perf_counter() - t5})
