@@ -29,7 +29,7 @@ from scipy.spatial import cKDTree
 from ..surface.intersections import self_intersections
 from .patches import bezier_basis, grid_triangles
 
-__all__ = ["weld", "crossing_patches", "stiffen_around", "UNFOLD_MEMBRANE", "MAX_UNFOLDS", "UNFOLD_DEVIATION_SLACK"]
+__all__ = ["weld", "crossing_patches", "crossing_triangles", "stiffen_around", "UNFOLD_MEMBRANE", "MAX_UNFOLDS", "UNFOLD_DEVIATION_SLACK"]
 
 #: membrane factor of a refit's first attempt on the vertices around crossing patches (x10 per further attempt);
 #: on the two-vertebrae phantom's union 10 was enough (45 crossing triangle pairs -> 0) and changed its largest
@@ -85,17 +85,27 @@ def crossing_patches(control: np.ndarray, *, k: int = 7) -> tuple[np.ndarray, np
     basis = bezier_basis(gu.ravel(), gv.ravel())
     pts = np.einsum("sk,qkc->qsc", basis, control.reshape(nq, 16, 3)).reshape(-1, 3)
     tri = (grid_triangles(k)[None] + (np.arange(nq) * k * k)[:, None, None]).reshape(-1, 3)
-    scale = float(np.ptp(pts, axis=0).max()) or 1.0
-    rep = weld(pts, 1e-7 * scale)
-    tri = rep[tri]
+    owner = np.arange(len(tri)) // (2 * (k - 1) ** 2)
+    return crossing_triangles(pts, tri, owner, weld_rel=1e-7)
+
+
+def crossing_triangles(points: np.ndarray, triangles: np.ndarray, owner: np.ndarray, *,
+                       weld_rel: float) -> tuple[np.ndarray, np.ndarray]:
+    """Owners (patches, faces) of crossing triangles of a tessellation whose pieces were sampled apart.
+
+    Points within ``weld_rel`` times the extent of each other are joined first (a seam's points, one copy per
+    piece), triangles collapsed by that are dropped, then
+    :func:`ctkit.surface.intersections.self_intersections` runs. Returns the sorted owners with a crossing
+    triangle and the centres (n, 3) of the crossing pairs.
+    """
+    scale = float(np.ptp(points, axis=0).max()) or 1.0
+    tri = weld(points, weld_rel * scale)[triangles]
     keep = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])  # collapsed corners
-    owner = (np.arange(len(tri)) // (2 * (k - 1) ** 2))[keep]
-    tri = tri[keep]
-    pairs = self_intersections(pts, tri)
+    tri, owner = tri[keep], np.asarray(owner)[keep]
+    pairs = self_intersections(points, tri)
     if not len(pairs):
         return np.zeros(0, np.int64), np.zeros((0, 3))
-    where = pts[tri[pairs]].mean(axis=(1, 2))
-    return np.unique(owner[pairs.ravel()]), where
+    return np.unique(owner[pairs.ravel()]), points[tri[pairs]].mean(axis=(1, 2))
 
 
 def stiffen_around(quads: np.ndarray, patches: np.ndarray, weights: np.ndarray, factor: float) -> int:

@@ -232,20 +232,12 @@ def crossing_faces(solid, *, deflection_mm: float = 0.005) -> tuple[np.ndarray, 
     indices (in ``TopExp_Explorer`` order) and the centres (n, 3) of the
     crossing triangle pairs (mm).
     """
-    from ..surface.intersections import self_intersections
-    from .folds import weld
+    from .folds import crossing_triangles
 
     p, t, owner = _occ.triangulate(solid, deflection_mm=deflection_mm)
     if not len(t):
         return np.zeros(0, np.int64), np.zeros((0, 3))
-    scale = float(np.ptp(p, axis=0).max()) or 1.0
-    t = weld(p, 1e-5 * scale)[t]  # a seam's points, evaluated on each of its two faces
-    keep = (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])
-    t, owner = t[keep], owner[keep]
-    pairs = self_intersections(p, t)
-    if not len(pairs):
-        return np.zeros(0, np.int64), np.zeros((0, 3))
-    return np.unique(owner[pairs.ravel()]), p[t[pairs]].mean(axis=(1, 2))
+    return crossing_triangles(p, t, owner, weld_rel=1e-5)  # a seam's points, evaluated on each of its two faces
 
 
 def solid_report(solid, *, reference=None, samples: int = 12, deflection_mm: float = 0.005,

@@ -245,3 +245,42 @@ def local_only(outside: list):
             route.abort()
 
     return gate
+
+
+# Arm a watcher: the ms from the next `event` on the page to the first frame whose canvas pixels differ
+# (or, with `picture`, in which the canvas drew a new picture from the kernel).
+FRAME_WATCH = """([sel, event, picture]) => {
+  const cv = document.querySelector(sel);
+  const ctx = cv.getContext("2d");
+  const sum = () => { const d = ctx.getImageData(0, 0, cv.width, cv.height).data; let s = 0;
+                      for (let i = 0; i < d.length; i += 7) s = (s * 31 + d[i]) | 0; return s; };
+  const mark = () => picture ? cv.dataset.pictures : sum();
+  window.ctkitLatency = null;
+  const on = () => {
+    const t0 = performance.now(), base = mark();
+    const loop = () => {
+      const t = performance.now() - t0;
+      if (mark() !== base) { window.ctkitLatency = t; window.ctkitSum = sum(); return; }
+      if (t > 5000) { window.ctkitLatency = -1; return; }
+      requestAnimationFrame(loop);
+    };
+    requestAnimationFrame(loop);
+  };
+  document.addEventListener(event, on, {capture: true, once: true});
+}"""
+
+
+def frame_latency(page, selector: str, event: str, action, *, picture: bool = False, what: str = "") -> float:
+    """Milliseconds from the next ``event`` on the page (which ``action`` makes) to the first new frame of the
+    canvas at ``selector`` (with ``picture``, the first new picture from the kernel); an AssertionError
+    naming ``what`` when none comes."""
+    page.evaluate(FRAME_WATCH, [selector, event, picture])
+    action()
+    end = time.monotonic() + 10
+    while time.monotonic() < end:
+        ms = page.evaluate("() => window.ctkitLatency")
+        if ms is not None:
+            assert ms >= 0, f"no new frame after {what or event}"
+            return ms
+        time.sleep(0.02)
+    raise AssertionError(f"no new frame after {what or event}")

@@ -36,8 +36,7 @@ import numpy as np
 import pytest
 
 from tests.widgets._browser import (
-    KERNEL_EXEC, chromium, lab_server, open_in_lab, pixels, wait_slice_drawn, write_notebook)
-from tests.widgets.test_browser_slices import ARM
+    KERNEL_EXEC, chromium, frame_latency, lab_server, open_in_lab, pixels, wait_slice_drawn, write_notebook)
 
 pytestmark = pytest.mark.slow
 
@@ -101,16 +100,7 @@ def _report(page) -> dict:
 
 def _latency(page, event: str, action, what: str) -> float:
     """Milliseconds from the next ``event`` (which ``action`` makes) to a changed frame of the snake's canvas."""
-    page.evaluate(ARM, [CANVAS, event, False])
-    action()
-    end = time.monotonic() + 10
-    while time.monotonic() < end:
-        ms = page.evaluate("() => window.ctkitLatency")
-        if ms is not None:
-            assert ms >= 0, f"{what}: the slice view did not change"
-            return ms
-        time.sleep(0.02)
-    raise AssertionError(f"{what}: the slice view did not change")
+    return frame_latency(page, CANVAS, event, action, what=what)
 
 
 def _until(page, what: str, ok, timeout: float = 10.0) -> dict:

@@ -20,7 +20,8 @@ import time
 
 import pytest
 
-from tests.widgets._browser import KERNEL_EXEC, REPO, chromium, open_in_lab, wait_slice_drawn, write_notebook
+from tests.widgets._browser import (
+    KERNEL_EXEC, REPO, chromium, frame_latency, open_in_lab, wait_slice_drawn, write_notebook)
 from tests.widgets.test_browser import lab  # noqa: F401 - a fixture
 
 pytestmark = pytest.mark.slow
@@ -37,31 +38,10 @@ REPORT = ("import json; c = v._canvas; print(json.dumps({'params': v.get_params(
           "'limits': c.view_limits(), 'crosshair': c.crosshair, 'draw_s': c.draw_seconds, "
           "'picture_bytes': [0 if p.image is None else p.image.nbytes for p in c.views], 'cursor': v.cursor}))")
 
-# Arm a watcher: the ms from the next `event` on the page to the first frame whose canvas pixels differ
-# (or, with `picture`, in which the canvas drew a new picture from the kernel).
-ARM = """([sel, event, picture]) => {
-  const cv = document.querySelector(sel);
-  const ctx = cv.getContext("2d");
-  const sum = () => { const d = ctx.getImageData(0, 0, cv.width, cv.height).data; let s = 0;
-                      for (let i = 0; i < d.length; i += 7) s = (s * 31 + d[i]) | 0; return s; };
-  const mark = () => picture ? cv.dataset.pictures : sum();
-  window.ctkitLatency = null;
-  const on = () => {
-    const t0 = performance.now(), base = mark();
-    const loop = () => {
-      const t = performance.now() - t0;
-      if (mark() !== base) { window.ctkitLatency = t; window.ctkitSum = sum(); return; }
-      if (t > 5000) { window.ctkitLatency = -1; return; }
-      requestAnimationFrame(loop);
-    };
-    requestAnimationFrame(loop);
-  };
-  document.addEventListener(event, on, {capture: true, once: true});
-}"""
 
 CANVAS = ".ctkit-viewer-canvas canvas"
 
-# The canvas's pixel checksum (as ARM takes it) and its count of the kernel's pictures.
+# The canvas's pixel checksum (as _browser.FRAME_WATCH takes it) and its count of the kernel's pictures.
 SUM = """(sel) => {
   const cv = document.querySelector(sel), d = cv.getContext("2d").getImageData(0, 0, cv.width, cv.height).data;
   let s = 0;
@@ -71,17 +51,9 @@ SUM = """(sel) => {
 
 
 def _latency(page, event: str, action, *, picture: bool = False) -> float:
-    page.evaluate(ARM, [CANVAS, event, picture])
-    action()
-    end = time.monotonic() + 10
-    while time.monotonic() < end:
-        ms = page.evaluate("() => window.ctkitLatency")
-        if ms is not None:
-            assert ms >= 0, f"no new frame after the {event}"
-            time.sleep(0.15)  # let the frame settle before the next action
-            return ms
-        time.sleep(0.02)
-    raise AssertionError(f"no new frame after the {event}")
+    ms = frame_latency(page, CANVAS, event, action, picture=picture, what=f"the {event}")
+    time.sleep(0.15)  # let the frame settle before the next action
+    return ms
 
 
 def _report(page) -> dict:
